@@ -1,0 +1,134 @@
+"""Command-line commands of datatools: ``convert recon``, ``info``.
+
+Each package registers its own subcommands with an ``add_commands(subparsers)`` function; the ``revind``
+entry point (:mod:`planner.cli`) assembles them. Handlers take the parsed arguments and return an exit
+code; user errors are raised as :class:`~datatools.errors.RevindError` and printed as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from datatools.dataset import Dataset
+from datatools.errors import DatasetError
+
+
+def bundled_recon_sample() -> Path:
+    """Folder of the three real RECON episodes shipped with the package."""
+    return Path(str(resources.files("datatools") / "data" / "recon_sample"))
+
+
+def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """Register ``convert`` (returning its subparsers, so other converters can join) and ``info``."""
+    convert = sub.add_parser("convert", help="convert recorded drives into a dataset")
+    convert_sub = convert.add_subparsers(dest="converter", metavar="{recon,bag}", required=True)
+    recon = convert_sub.add_parser("recon", help="RECON HDF5 files or folders of them")
+    recon.add_argument("sources", nargs="+", metavar="SRC", help=".hdf5 files or folders (searched recursively)")
+    recon.add_argument("-o", "--output", required=True, metavar="DATASET")
+    recon.add_argument("--camera", choices=["left", "right"], default="left")
+    recon.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    recon.add_argument("--on-error", choices=["fail", "skip"], default="fail")
+    recon.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
+    recon.add_argument("--name", default=None, help="dataset name (default: the output folder's name)")
+    recon.add_argument("--json", action="store_true", help="print the report as JSON")
+    recon.set_defaults(func=_convert_recon)
+    # -- other converters register here (one line each: module.add_parser(convert_sub))
+
+    info = sub.add_parser("info", help="counts, columns, labels and rewards of a dataset")
+    info.add_argument("dataset", metavar="DATASET")
+    info.add_argument("--json", action="store_true")
+    info.add_argument("--check", action="store_true", help="validate the whole dataset; exit 1 on problems")
+    info.set_defaults(func=_info)
+    # -- other datatools commands register here (one line each: module.add_parser(sub))
+    return convert_sub
+
+
+def _convert_recon(args: argparse.Namespace) -> int:
+    from datatools.recon import convert_recon
+
+    report = convert_recon(
+        args.sources,
+        args.output,
+        camera=args.camera,
+        workers=args.workers,
+        on_error=args.on_error,
+        overwrite=args.overwrite,
+        progress=not args.json and sys.stderr.isatty(),
+        name=args.name,
+    )
+    return print_conversion_report(report, args.json)
+
+
+def print_conversion_report(report: Any, as_json: bool) -> int:
+    out = {
+        "output": str(report.output),
+        "trajectories": report.trajectories,
+        "frames": report.frames,
+        "skipped": [{"source": s, "reason": r} for s, r in report.skipped],
+    }
+    if as_json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"wrote {report.output}: {report.trajectories} trajectories, {report.frames} frames")
+        for source, reason in report.skipped:
+            print(f"skipped {source}: {reason}", file=sys.stderr)
+    return 0
+
+
+def format_info(info: dict[str, Any]) -> str:
+    img = info["image"]
+    lines = [
+        f"dataset      {info['name']}  ({info['path']})",
+        f"format       {info['format']} v{info['version']}, {info['shards']} shard(s), fingerprint {info['fingerprint'][:12]}",
+        f"trajectories {info['trajectories']}",
+        f"frames       {info['frames']}",
+        f"duration     {info['duration_s']:.1f} s",
+        f"image        {img['width']}x{img['height']} {img['encoding']}",
+        f"gps coverage {100 * info['gps_coverage']:.1f}% of frames (origin {info['origin']})",
+        f"heading      {100 * info['heading_coverage']:.1f}% of frames",
+    ]
+    wf = info.get("world_frame") or {}
+    if wf:
+        res = wf.get("fit_residual_m") or {}
+        med, mx = res.get("median"), res.get("max")
+        if med is not None:
+            fit = f"accepted GPS fits: residual median {med:.2f} m, max {mx:.2f} m"
+        else:
+            tried = wf.get("attempted_fit_residual_m") or {}
+            fit = "no accepted GPS fit"
+            if tried.get("median") is not None:
+                fit += f" (attempted fits: residual median {tried['median']:.2f} m, max {tried['max']:.2f} m)"
+        lines.append(f"world frame  heading from {wf.get('heading_sources')}; {fit}")
+    lines.append("columns      " + ", ".join(info["columns"]))
+    for kind in ("labels", "rewards"):
+        sets = info[kind]
+        if not sets:
+            lines.append(f"{kind:<12} none")
+            continue
+        desc = ", ".join(f"{n} ({v['kind']}{'' if v['fresh'] else ', STALE'})" for n, v in sets.items())
+        lines.append(f"{kind:<12} {desc}")
+    return "\n".join(lines)
+
+
+def _info(args: argparse.Namespace) -> int:
+    ds = Dataset(args.dataset)
+    info = ds.info()
+    problems = ds.check() if args.check else None
+    if args.json:
+        if problems is not None:
+            info["problems"] = problems
+        print(json.dumps(info, indent=2))
+    else:
+        print(format_info(info))
+        if problems is not None:
+            print("check        " + ("ok" if not problems else f"{len(problems)} problem(s)"))
+    if problems:
+        for p in problems:
+            print(p, file=sys.stderr)
+        raise DatasetError(f"{len(problems)} problem(s) found", path=args.dataset, hint="see the lines above")
+    return 0

@@ -1,0 +1,794 @@
+"""The ReViND dataset format, version 1: the one class that owns its paths.
+
+A dataset is a directory (see DESIGN.md)::
+
+    DATASET/
+      dataset.json                      DatasetMeta
+      frames/part-00000.parquet ...     one row per frame, sorted by (traj_id, step), bounded shards
+      labels/<name>/part-*.parquet      row-aligned with the frame shards, + meta.json
+      rewards/<name>/part-*.parquet     likewise
+
+Nothing outside this module builds these paths. Frame shards are written by :class:`DatasetWriter`
+(streaming, atomic); label and reward sets by :class:`ColumnSetWriter` (per-shard staging that survives a
+killed run, then one atomic rename).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from datatools import images
+from datatools.atomic import atomic_dir, atomic_write_bytes, atomic_write_json, sweep_stale_siblings
+from datatools.errors import DatasetError, OutputExistsError
+from datatools.geo import latlon_to_en
+
+FORMAT_NAME = "revind-dataset"
+FORMAT_VERSION = 1
+META_FILE = "dataset.json"
+FRAMES_DIR = "frames"
+COLUMN_SET_KINDS = ("labels", "rewards")
+STAGING_DIR = ".staging"
+ROW_GROUP_ROWS = 512
+DEFAULT_SHARD_ROWS = 8192
+DEFAULT_SHARD_BYTES = 256 * 1024 * 1024
+
+REQUIRED_COLUMNS: dict[str, pa.DataType] = {
+    "traj_id": pa.string(),
+    "step": pa.int32(),
+    "timestamp": pa.float64(),
+    "image": pa.binary(),
+    "lat": pa.float64(),
+    "lon": pa.float64(),
+    "x": pa.float64(),
+    "y": pa.float64(),
+    "yaw": pa.float64(),
+    "linear_velocity": pa.float32(),
+    "angular_velocity": pa.float32(),
+    "collision": pa.bool_(),
+    "heading": pa.float64(),
+    "east": pa.float64(),
+    "north": pa.float64(),
+}
+LABEL_COLUMNS: dict[str, pa.DataType] = {"value": pa.float32(), "confidence": pa.float32()}
+REWARD_COLUMNS: dict[str, pa.DataType] = {"reward": pa.float32()}
+
+
+def shard_name(index: int) -> str:
+    return f"part-{index:05d}.parquet"
+
+
+# --------------------------------------------------------------------------------------------- metadata
+
+
+@dataclass
+class DatasetMeta:
+    """Contents of ``dataset.json``, validated on load."""
+
+    name: str
+    num_frames: int
+    num_trajectories: int
+    shards: list[str]
+    shard_rows: list[int]
+    shard_fingerprints: list[str]
+    fingerprint: str
+    image: dict[str, Any]
+    """``{"width", "height", "encoding": "jpeg"}``."""
+    columns: dict[str, str]
+    """Column name -> Arrow type string."""
+    sources: list[str] = field(default_factory=list)
+    origin: list[float] | None = None
+    """GPS origin [lat, lon] of ``east``/``north``; None when the dataset has no fix at all."""
+    world_frame: dict[str, Any] = field(default_factory=dict)
+    duration_s: float = 0.0
+    created_at: str = ""
+    converter: dict[str, Any] = field(default_factory=dict)
+    format: str = FORMAT_NAME
+    version: int = FORMAT_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        return {"format": out.pop("format"), "version": out.pop("version"), **out}
+
+    @classmethod
+    def from_json(cls, data: Any, path: Path) -> DatasetMeta:
+        if not isinstance(data, dict):
+            raise DatasetError("not a JSON object", path=path, hint="re-create the dataset")
+        if data.get("format") != FORMAT_NAME:
+            raise DatasetError(f"format is {data.get('format')!r}, expected {FORMAT_NAME!r}", path=path, field="format")
+        if data.get("version") != FORMAT_VERSION:
+            raise DatasetError(
+                f"version {data.get('version')!r} is not supported (this toolkit reads {FORMAT_VERSION})",
+                path=path,
+                field="version",
+                hint="convert the source again with this version of revind",
+            )
+        required = ("name", "num_frames", "num_trajectories", "shards", "shard_rows", "fingerprint", "image")
+        for key in required:
+            if key not in data:
+                raise DatasetError("missing", path=path, field=key, hint="re-create the dataset")
+        known = {f for f in cls.__dataclass_fields__}
+        kwargs = {k: v for k, v in data.items() if k in known}
+        kwargs.setdefault("shard_fingerprints", [""] * len(data["shards"]))
+        kwargs.setdefault("columns", {})
+        meta = cls(**kwargs)
+        if len(meta.shards) != len(meta.shard_rows) or sum(meta.shard_rows) != meta.num_frames:
+            raise DatasetError("shard list and row counts disagree with num_frames", path=path, field="shards")
+        return meta
+
+
+# ------------------------------------------------------------------------------------------- the writer
+
+
+def _frames_schema(extra: pa.Schema | None = None) -> pa.Schema:
+    fields = [pa.field(name, dtype) for name, dtype in REQUIRED_COLUMNS.items()]
+    if extra is not None:
+        fields += [f for f in extra if f.name not in REQUIRED_COLUMNS]
+    return pa.schema(fields)
+
+
+def _parquet_writer(path: Path, schema: pa.Schema) -> pq.ParquetWriter:
+    compression = {f.name: ("NONE" if f.name == "image" else "ZSTD") for f in schema}
+    return pq.ParquetWriter(
+        path,
+        schema,
+        compression=compression,
+        use_dictionary=[f.name for f in schema if f.name in ("traj_id", "source_file", "heading_source")],
+        write_statistics=[f.name for f in schema if f.name != "image"],
+    )
+
+
+def _hash_frames(hasher: Any, table: pa.Table) -> None:
+    """Feed the identity of each frame (traj_id, step, timestamp, image bytes) to ``hasher``."""
+    traj = table.column("traj_id").to_pylist()
+    steps = table.column("step").to_numpy()
+    stamps = table.column("timestamp").to_numpy(zero_copy_only=False)
+    imgs = table.column("image").combine_chunks()
+    bufs = imgs.buffers()
+    offsets = np.frombuffer(bufs[1], dtype=np.int32)[imgs.offset : imgs.offset + len(imgs) + 1]
+    buf = bufs[2]
+    data = memoryview(buf) if buf is not None else memoryview(b"")
+    for i in range(len(traj)):
+        hasher.update(traj[i].encode())
+        hasher.update(int(steps[i]).to_bytes(4, "little", signed=True))
+        hasher.update(np.float64(stamps[i]).tobytes())
+        hasher.update(data[offsets[i] : offsets[i + 1]])
+
+
+class DatasetWriter:
+    """Streaming writer of a new dataset directory; the directory appears only on :meth:`close`.
+
+    Feed whole trajectories in ``(traj_id, step)`` order with :meth:`add_trajectory`. ``east``/``north``
+    are filled here from lat/lon about the dataset origin (the first GPS fix written), so converters may
+    leave them out. Use as a context manager: an exception discards everything.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        name: str | None = None,
+        sources: Sequence[str] = (),
+        converter: dict[str, Any] | None = None,
+        overwrite: bool = False,
+        max_shard_rows: int = DEFAULT_SHARD_ROWS,
+        max_shard_bytes: int = DEFAULT_SHARD_BYTES,
+        origin: tuple[float, float] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise OutputExistsError("output exists", path=self.path, hint="choose another -o or pass --overwrite")
+        self.name = name or self.path.name
+        self.sources = list(sources)
+        self.converter = dict(converter or {})
+        self.overwrite = overwrite
+        self.max_shard_rows = max(ROW_GROUP_ROWS, int(max_shard_rows))
+        self.max_shard_bytes = int(max_shard_bytes)
+        self.origin = origin
+        self._ctx = atomic_dir(self.path, replace=overwrite)
+        self._tmp: Path | None = None
+        self._schema: pa.Schema | None = None
+        self._writer: pq.ParquetWriter | None = None
+        self._shard_rows = 0
+        self._shard_bytes = 0
+        self._shards: list[str] = []
+        self._rows: list[int] = []
+        self._fps: list[str] = []
+        self._hasher: Any = None
+        self._last_traj: str | None = None
+        self._traj_count = 0
+        self._duration = 0.0
+        self._image_size: tuple[int, int] | None = None
+        self._pending: list[pa.Table] = []
+        self._pending_rows = 0
+        self.world_frame_stats: list[dict[str, Any]] = []
+
+    def __enter__(self) -> DatasetWriter:
+        self._tmp = self._ctx.__enter__()
+        (self._tmp / FRAMES_DIR).mkdir()
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            try:
+                self._finish()
+            except BaseException as err:
+                self._abort()
+                self._ctx.__exit__(type(err), err, err.__traceback__)
+                raise
+            self._ctx.__exit__(None, None, None)
+        else:
+            self._abort()
+            self._ctx.__exit__(exc_type, exc, tb)
+
+    # -- public
+    def add_trajectory(self, table: pa.Table, world_frame: dict[str, Any] | None = None) -> None:
+        """Append one whole trajectory (its rows in step order, steps 0..T-1)."""
+        if self._tmp is None:
+            raise RuntimeError("DatasetWriter must be used as a context manager")
+        n = table.num_rows
+        if n == 0:
+            raise DatasetError("empty trajectory", path=self.path, field="traj_id")
+        traj_ids = pc.unique(table.column("traj_id")).to_pylist()
+        if len(traj_ids) != 1:
+            raise DatasetError(f"a trajectory must have one traj_id, got {traj_ids[:3]}", field="traj_id")
+        traj = traj_ids[0]
+        if self._last_traj is not None and traj <= self._last_traj:
+            raise DatasetError(
+                f"trajectory {traj!r} comes after {self._last_traj!r}: frames must be sorted by traj_id",
+                field="traj_id",
+            )
+        steps = table.column("step").to_numpy()
+        if not np.array_equal(steps, np.arange(n)):
+            raise DatasetError(f"steps of {traj!r} are not 0..{n - 1}", field="step")
+        table = self._complete(table)
+        if self._schema is None:
+            self._schema = _frames_schema(table.schema)
+        table = table.select(self._schema.names).cast(self._schema)
+        stamps = table.column("timestamp").to_numpy()
+        self._duration += float(stamps[-1] - stamps[0]) if n > 1 else 0.0
+        self._last_traj = traj
+        self._traj_count += 1
+        if world_frame is not None:
+            self.world_frame_stats.append({"traj_id": traj, **world_frame})
+        self._append_rows(table)
+
+    # -- internals
+    def _complete(self, table: pa.Table) -> pa.Table:
+        lat = table.column("lat").to_numpy(zero_copy_only=False).astype(np.float64)
+        lon = table.column("lon").to_numpy(zero_copy_only=False).astype(np.float64)
+        if self.origin is None:
+            ok = np.isfinite(lat) & np.isfinite(lon)
+            if ok.any():
+                i = int(np.argmax(ok))
+                self.origin = (float(lat[i]), float(lon[i]))
+        if self.origin is not None:
+            east, north = latlon_to_en(lat, lon, self.origin)
+        else:
+            east = north = np.full(len(lat), np.nan)
+        for col, values in (("east", east), ("north", north)):
+            arr = pa.array(values, pa.float64())
+            if col in table.column_names:
+                table = table.set_column(table.column_names.index(col), col, arr)
+            else:
+                table = table.append_column(col, arr)
+        if "heading" not in table.column_names:
+            table = table.append_column("heading", pa.array(np.full(len(lat), np.nan), pa.float64()))
+        missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names]
+        if missing:
+            raise DatasetError(f"frames lack required columns {missing}", field=missing[0])
+        self._check_images(table)
+        return table
+
+    def _check_images(self, table: pa.Table) -> None:
+        col = table.column("image")
+        first = col[0].as_py()
+        size = images.jpeg_size(first) if first else None
+        if size is None:
+            raise DatasetError("image is not a JPEG", field="image", hint="images must be JPEG-encoded")
+        if self._image_size is None:
+            self._image_size = size
+        elif size != self._image_size:
+            raise DatasetError(
+                f"image size {size} differs from the dataset's {self._image_size}",
+                field="image",
+                hint="convert sources of one camera resolution into one dataset",
+            )
+
+    def _append_rows(self, table: pa.Table) -> None:
+        start = 0
+        n = table.num_rows
+        while start < n:
+            if self._writer is None:
+                self._open_shard()
+            room = self.max_shard_rows - self._shard_rows
+            take = min(room, n - start)
+            piece = table.slice(start, take)
+            piece_bytes = piece.nbytes
+            if self._shard_rows > 0 and self._shard_bytes + piece_bytes > self.max_shard_bytes and take > 1:
+                avg = max(1, piece_bytes // take)
+                fit = max(1, (self.max_shard_bytes - self._shard_bytes) // avg)
+                if fit < take:
+                    take = int(fit)
+                    piece = table.slice(start, take)
+                    piece_bytes = piece.nbytes
+            self._buffer(piece)
+            self._shard_rows += take
+            self._shard_bytes += piece_bytes
+            start += take
+            if self._shard_rows >= self.max_shard_rows or self._shard_bytes >= self.max_shard_bytes:
+                self._close_shard()
+
+    def _buffer(self, piece: pa.Table) -> None:
+        _hash_frames(self._hasher, piece)
+        self._pending.append(piece)
+        self._pending_rows += piece.num_rows
+        if self._pending_rows >= ROW_GROUP_ROWS:
+            self._flush_pending(final=False)
+
+    def _flush_pending(self, final: bool) -> None:
+        if not self._pending:
+            return
+        table = pa.concat_tables(self._pending)
+        full = (table.num_rows // ROW_GROUP_ROWS) * ROW_GROUP_ROWS
+        cut = table.num_rows if final else full
+        if cut:
+            self._writer.write_table(table.slice(0, cut), row_group_size=ROW_GROUP_ROWS)
+        rest = table.slice(cut)
+        self._pending = [rest] if rest.num_rows else []
+        self._pending_rows = rest.num_rows
+
+    def _open_shard(self) -> None:
+        index = len(self._shards)
+        name = shard_name(index)
+        self._writer = _parquet_writer(self._tmp / FRAMES_DIR / name, self._schema)
+        self._shards.append(name)
+        self._shard_rows = 0
+        self._shard_bytes = 0
+        self._hasher = hashlib.sha256()
+
+    def _close_shard(self) -> None:
+        if self._writer is None:
+            return
+        self._flush_pending(final=True)
+        self._writer.close()
+        self._writer = None
+        self._rows.append(self._shard_rows)
+        self._fps.append(self._hasher.hexdigest())
+
+    def _abort(self) -> None:
+        if self._writer is not None:
+            with contextlib.suppress(Exception):  # the directory is discarded anyway
+                self._writer.close()
+            self._writer = None
+
+    def _finish(self) -> None:
+        self._close_shard()
+        if not self._shards:
+            raise DatasetError("no frames to write", path=self.path, hint="check the sources")
+        overall = hashlib.sha256("".join(self._fps).encode()).hexdigest()
+        meta = DatasetMeta(
+            name=self.name,
+            num_frames=int(sum(self._rows)),
+            num_trajectories=self._traj_count,
+            shards=list(self._shards),
+            shard_rows=list(self._rows),
+            shard_fingerprints=list(self._fps),
+            fingerprint=overall,
+            image={"width": self._image_size[0], "height": self._image_size[1], "encoding": "jpeg"},
+            columns={f.name: str(f.type) for f in self._schema},
+            sources=self.sources,
+            origin=list(self.origin) if self.origin is not None else None,
+            world_frame=_summarise_world_frame(self.world_frame_stats),
+            duration_s=self._duration,
+            created_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            converter=self.converter,
+        )
+        atomic_write_json(self._tmp / META_FILE, meta.to_json())
+
+
+def _summarise_world_frame(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    if not stats:
+        return {}
+    by_source: dict[str, int] = {}
+    for s in stats:
+        by_source[s.get("source", "none")] = by_source.get(s.get("source", "none"), 0) + 1
+    accepted = [s["residual_m"] for s in stats if s.get("source") == "gps_fit"]
+    attempted = [s["residual_m"] for s in stats if s.get("residual_m") is not None]
+
+    def summary(values: list[float]) -> dict[str, Any]:
+        if not values:
+            return {"count": 0, "median": None, "max": None}
+        return {"count": len(values), "median": float(np.median(values)), "max": float(np.max(values))}
+
+    return {
+        "heading_sources": by_source,
+        "fit_residual_m": summary(accepted),
+        "attempted_fit_residual_m": summary(attempted),
+        "trajectories": stats,
+    }
+
+
+# ----------------------------------------------------------------------------------- the dataset class
+
+
+class Dataset:
+    """An existing dataset directory: metadata, frame shards, label and reward sets."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        meta_path = self.path / META_FILE
+        if not self.path.is_dir():
+            raise DatasetError("not a dataset directory", path=self.path, hint="run `revind convert` first")
+        if not meta_path.is_file():
+            raise DatasetError(f"missing {META_FILE}", path=self.path, hint="not a revind dataset")
+        try:
+            data = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as err:
+            raise DatasetError(f"invalid JSON ({err.msg}, line {err.lineno})", path=meta_path) from err
+        self.meta = DatasetMeta.from_json(data, meta_path)
+
+    # -- basic facts
+    @property
+    def num_frames(self) -> int:
+        return self.meta.num_frames
+
+    @property
+    def num_shards(self) -> int:
+        return len(self.meta.shards)
+
+    @property
+    def fingerprint(self) -> str:
+        return self.meta.fingerprint
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return int(self.meta.image["width"]), int(self.meta.image["height"])
+
+    @property
+    def origin(self) -> tuple[float, float] | None:
+        return None if self.meta.origin is None else (float(self.meta.origin[0]), float(self.meta.origin[1]))
+
+    def shard_path(self, index: int) -> Path:
+        return self.path / FRAMES_DIR / self.meta.shards[index]
+
+    def shard_offsets(self) -> np.ndarray:
+        """Global row index of the first row of each shard (length num_shards + 1)."""
+        return np.concatenate([[0], np.cumsum(self.meta.shard_rows)]).astype(np.int64)
+
+    def columns(self) -> list[str]:
+        return pq.read_schema(self.shard_path(0)).names
+
+    # -- frames
+    def read_shard(self, index: int, columns: Sequence[str] | None = None) -> pa.Table:
+        return pq.read_table(self.shard_path(index), columns=list(columns) if columns else None)
+
+    def iter_shards(self, columns: Sequence[str] | None = None) -> Iterator[tuple[int, pa.Table]]:
+        for i in range(self.num_shards):
+            yield i, self.read_shard(i, columns)
+
+    def iter_batches(
+        self, columns: Sequence[str] | None = None, batch_size: int = ROW_GROUP_ROWS
+    ) -> Iterator[pa.RecordBatch]:
+        """Record batches over all shards in frame order; memory bounded by ``batch_size``."""
+        for i in range(self.num_shards):
+            with pq.ParquetFile(self.shard_path(i)) as f:
+                yield from f.iter_batches(batch_size=batch_size, columns=list(columns) if columns else None)
+
+    def read_columns(self, columns: Sequence[str]) -> pa.Table:
+        """The named columns of every frame (keep ``image`` out of this for large datasets)."""
+        return pa.concat_tables([self.read_shard(i, columns) for i in range(self.num_shards)])
+
+    def read_images(self, rows: Sequence[int]) -> list[bytes]:
+        """JPEG bytes of the frames at global row indices ``rows`` (reads only their row groups)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        offsets = self.shard_offsets()
+        out: list[bytes | None] = [None] * len(rows)
+        shard_of = np.searchsorted(offsets, rows, side="right") - 1
+        for shard in np.unique(shard_of):
+            sel = np.nonzero(shard_of == shard)[0]
+            local = rows[sel] - offsets[shard]
+            with pq.ParquetFile(self.shard_path(int(shard))) as f:
+                groups = sorted({int(r) // ROW_GROUP_ROWS for r in local})
+                cache = {g: f.read_row_group(g, columns=["image"]).column("image") for g in groups}
+            for k, r in zip(sel, local, strict=True):
+                out[k] = cache[int(r) // ROW_GROUP_ROWS][int(r) % ROW_GROUP_ROWS].as_py()
+        return out  # type: ignore[return-value]
+
+    def decode(
+        self, jpeg: bytes, size: tuple[int, int] | None = None, *, reduced: bool = False, interpolation: str = "area"
+    ) -> np.ndarray:
+        """Decode one frame's JPEG: full size (BGR), or resized to ``size`` (w, h)."""
+        if size is None:
+            return images.decode(jpeg)
+        return images.decode_resized(jpeg, size, interpolation, reduced=reduced, src_size=self.image_size)
+
+    # -- label and reward sets
+    def column_set_dir(self, kind: str, name: str) -> Path:
+        _check_kind(kind)
+        _check_set_name(name)
+        return self.path / kind / name
+
+    def column_set_names(self, kind: str) -> list[str]:
+        _check_kind(kind)
+        root = self.path / kind
+        if not root.is_dir():
+            return []
+        return sorted(
+            p.name for p in root.iterdir() if p.is_dir() and (p / "meta.json").is_file() and not p.name.startswith(".")
+        )
+
+    def labels(self) -> list[str]:
+        return self.column_set_names("labels")
+
+    def rewards(self) -> list[str]:
+        return self.column_set_names("rewards")
+
+    def column_set_meta(self, kind: str, name: str) -> dict[str, Any]:
+        path = self.column_set_dir(kind, name) / "meta.json"
+        if not path.is_file():
+            have = ", ".join(self.column_set_names(kind)) or "none"
+            singular = kind[:-1]
+            raise DatasetError(
+                f"no {singular} set named {name!r} (have: {have})",
+                path=self.path,
+                field=f"{kind}/{name}",
+                hint=f"create it with `revind {'label' if kind == 'labels' else 'reward'} ...`",
+            )
+        return json.loads(path.read_text())
+
+    def read_column_set(
+        self, kind: str, name: str, columns: Sequence[str] | None = None, shard: int | None = None
+    ) -> pa.Table:
+        """A label or reward set, row-aligned with the frames. Refuses a set made from other frames."""
+        meta = self.column_set_meta(kind, name)
+        if meta.get("frames_fingerprint") != self.fingerprint:
+            raise DatasetError(
+                "was made from other frames (fingerprint differs)",
+                path=self.column_set_dir(kind, name),
+                field="frames_fingerprint",
+                hint="re-run the labeler or reward with --force",
+            )
+        root = self.column_set_dir(kind, name)
+        idx = range(self.num_shards) if shard is None else [shard]
+        tables = [pq.read_table(root / self.meta.shards[i], columns=list(columns) if columns else None) for i in idx]
+        return pa.concat_tables(tables)
+
+    def column_set_writer(self, kind: str, name: str, params: dict[str, Any]) -> ColumnSetWriter:
+        return ColumnSetWriter(self, kind, name, params)
+
+    def remove_column_set(self, kind: str, name: str) -> None:
+        target = self.column_set_dir(kind, name)
+        if target.exists():
+            trash = target.with_name(f".{target.name}.tmp-removing")
+            target.rename(trash)
+            shutil.rmtree(trash, ignore_errors=True)
+
+    # -- validation
+    def check(self, *, deep: bool = True) -> list[str]:
+        """Problems found (empty list = valid): shards, schema, order, fingerprints, column sets."""
+        problems: list[str] = []
+        traj_prev: str | None = None
+        step_prev = -1
+        traj_count = 0
+        for i, name in enumerate(self.meta.shards):
+            path = self.path / FRAMES_DIR / name
+            if not path.is_file():
+                problems.append(f"{path}: missing shard")
+                continue
+            try:
+                f = pq.ParquetFile(path)
+            except Exception as err:  # noqa: BLE001
+                problems.append(f"{path}: unreadable parquet ({err})")
+                continue
+            if f.metadata.num_rows != self.meta.shard_rows[i]:
+                problems.append(f"{path}: {f.metadata.num_rows} rows, dataset.json says {self.meta.shard_rows[i]}")
+            for rg in range(f.metadata.num_row_groups):
+                if f.metadata.row_group(rg).num_rows > ROW_GROUP_ROWS:
+                    problems.append(f"{path}: row group {rg} has more than {ROW_GROUP_ROWS} rows")
+                    break
+            schema = f.schema_arrow
+            for col, dtype in REQUIRED_COLUMNS.items():
+                if col not in schema.names:
+                    problems.append(f"{path}: column {col}: missing")
+                elif schema.field(col).type != dtype:
+                    problems.append(f"{path}: column {col}: type {schema.field(col).type}, expected {dtype}")
+            if problems:
+                continue
+            t = f.read(columns=["traj_id", "step"] + (["timestamp", "image"] if deep else []))
+            traj = t.column("traj_id").to_pylist()
+            steps = t.column("step").to_numpy()
+            for k in range(len(traj)):
+                if traj[k] != traj_prev:
+                    if traj_prev is not None and traj[k] < traj_prev:
+                        problems.append(f"{path}: row {k}: traj_id {traj[k]!r} after {traj_prev!r} (unsorted)")
+                        break
+                    if steps[k] != 0:
+                        problems.append(f"{path}: row {k}: trajectory {traj[k]!r} starts at step {steps[k]}")
+                        break
+                    traj_prev, step_prev = traj[k], 0
+                    traj_count += 1
+                    continue
+                if steps[k] != step_prev + 1:
+                    problems.append(f"{path}: row {k}: step {steps[k]} after {step_prev} in {traj[k]!r}")
+                    break
+                step_prev = int(steps[k])
+            if deep:
+                h = hashlib.sha256()
+                _hash_frames(h, t)
+                if self.meta.shard_fingerprints[i] and h.hexdigest() != self.meta.shard_fingerprints[i]:
+                    problems.append(f"{path}: frames fingerprint differs from dataset.json (modified?)")
+        if not problems and traj_count != self.meta.num_trajectories:
+            problems.append(f"{self.path}: {traj_count} trajectories, dataset.json says {self.meta.num_trajectories}")
+        for kind in COLUMN_SET_KINDS:
+            for name in self.column_set_names(kind):
+                problems += self._check_column_set(kind, name)
+        return problems
+
+    def _check_column_set(self, kind: str, name: str) -> list[str]:
+        root = self.column_set_dir(kind, name)
+        meta = self.column_set_meta(kind, name)
+        problems = []
+        if meta.get("frames_fingerprint") != self.fingerprint:
+            problems.append(f"{root}: frames_fingerprint differs from the dataset's (stale {kind[:-1]} set)")
+        for i, shard in enumerate(self.meta.shards):
+            p = root / shard
+            if not p.is_file():
+                problems.append(f"{p}: missing")
+                continue
+            rows = pq.ParquetFile(p).metadata.num_rows
+            if rows != self.meta.shard_rows[i]:
+                problems.append(f"{p}: {rows} rows, frames shard has {self.meta.shard_rows[i]}")
+                continue
+            if kind == "rewards":
+                r = pq.read_table(p, columns=["reward"]).column("reward").to_numpy(zero_copy_only=False)
+                if not np.all(r < 0):
+                    problems.append(f"{p}: column reward: values must be strictly negative")
+            else:
+                v = pq.read_table(p, columns=["value"]).column("value").to_numpy(zero_copy_only=False)
+                finite = v[np.isfinite(v)]
+                if finite.size and (finite.min() < 0 or finite.max() > 1):
+                    problems.append(f"{p}: column value: values outside [0, 1]")
+        return problems
+
+    # -- summary for `revind info`
+    def info(self) -> dict[str, Any]:
+        t = self.read_columns(["traj_id", "lat", "lon", "heading"])
+        lat = t.column("lat").to_numpy(zero_copy_only=False)
+        heading = t.column("heading").to_numpy(zero_copy_only=False)
+        wf = dict(self.meta.world_frame)
+        wf.pop("trajectories", None)
+        sets: dict[str, Any] = {}
+        for kind in COLUMN_SET_KINDS:
+            sets[kind] = {}
+            for name in self.column_set_names(kind):
+                m = self.column_set_meta(kind, name)
+                sets[kind][name] = {
+                    "kind": m.get("labeler") or m.get("spec", {}).get("expression") or m.get("kind"),
+                    "fresh": m.get("frames_fingerprint") == self.fingerprint,
+                }
+        return {
+            "path": str(self.path),
+            "name": self.meta.name,
+            "format": self.meta.format,
+            "version": self.meta.version,
+            "trajectories": self.meta.num_trajectories,
+            "frames": self.meta.num_frames,
+            "duration_s": round(self.meta.duration_s, 3),
+            "shards": self.num_shards,
+            "image": self.meta.image,
+            "gps_coverage": float(np.isfinite(lat).mean()) if len(lat) else 0.0,
+            "heading_coverage": float(np.isfinite(heading).mean()) if len(heading) else 0.0,
+            "origin": self.meta.origin,
+            "world_frame": wf,
+            "columns": self.meta.columns,
+            "labels": sets["labels"],
+            "rewards": sets["rewards"],
+            "fingerprint": self.fingerprint,
+            "sources": len(self.meta.sources),
+        }
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in COLUMN_SET_KINDS:
+        raise ValueError(f"kind must be one of {COLUMN_SET_KINDS}, not {kind!r}")
+
+
+def _check_set_name(name: str) -> None:
+    ok = name and all(c.isalnum() or c in "_-." for c in name) and not name.startswith(".")
+    if not ok:
+        raise DatasetError(f"invalid set name {name!r}", field="name", hint="use letters, digits, _ - .")
+
+
+# ------------------------------------------------------------------------------ label and reward sets
+
+
+class ColumnSetWriter:
+    """Writes a label or reward set shard by shard; resumable; appears atomically on :meth:`commit`.
+
+    Finished shards are staged under ``DATASET/.staging/<kind>/<name>-<key>/`` where ``key`` hashes the
+    parameters and the frames fingerprint, so a killed run re-run with the same parameters skips the shards
+    it finished, and a run with other parameters never mixes with them.
+    """
+
+    def __init__(self, dataset: Dataset, kind: str, name: str, params: dict[str, Any]) -> None:
+        _check_kind(kind)
+        self.dataset = dataset
+        self.kind = kind
+        self.name = name
+        self.params = params
+        self.target = dataset.column_set_dir(kind, name)
+        key_src = json.dumps({"params": params, "frames": dataset.fingerprint}, sort_keys=True, default=str)
+        self.key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
+        self.staging = dataset.path / STAGING_DIR / kind / f"{name}-{self.key}"
+        self.columns = LABEL_COLUMNS if kind == "labels" else REWARD_COLUMNS
+
+    def is_current(self) -> bool:
+        """True when ``target`` exists and was made with the same parameters from the same frames."""
+        meta_path = self.target / "meta.json"
+        if not meta_path.is_file():
+            return False
+        meta = json.loads(meta_path.read_text())
+        return meta.get("frames_fingerprint") == self.dataset.fingerprint and meta.get("key") == self.key
+
+    def done_shards(self) -> set[int]:
+        if not self.staging.is_dir():
+            return set()
+        names = {n: i for i, n in enumerate(self.dataset.meta.shards)}
+        return {names[p.name] for p in self.staging.iterdir() if p.name in names}
+
+    def write_shard(self, index: int, table: pa.Table) -> None:
+        expected = self.dataset.meta.shard_rows[index]
+        if table.num_rows != expected:
+            raise DatasetError(
+                f"{table.num_rows} rows for shard {index}, frames have {expected}",
+                path=self.target,
+                field=self.dataset.meta.shards[index],
+            )
+        schema = pa.schema([pa.field(c, t) for c, t in self.columns.items() if c in table.column_names])
+        if "value" not in schema.names and "reward" not in schema.names:
+            raise ValueError(f"a {self.kind[:-1]} table needs a {list(self.columns)[0]!r} column")
+        table = table.select(schema.names).cast(schema)
+        self.staging.mkdir(parents=True, exist_ok=True)
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, row_group_size=ROW_GROUP_ROWS, compression="zstd")
+        atomic_write_bytes(self.staging / self.dataset.meta.shards[index], sink.getvalue().to_pybytes())
+
+    def commit(self, meta: dict[str, Any]) -> Path:
+        missing = set(range(self.dataset.num_shards)) - self.done_shards()
+        if missing:
+            raise DatasetError(f"shards {sorted(missing)[:5]} not written", path=self.target)
+        full_meta = {
+            **meta,
+            "name": self.name,
+            "kind": self.kind,
+            "params": self.params,
+            "key": self.key,
+            "frames_fingerprint": self.dataset.fingerprint,
+            "shard_fingerprints": self.dataset.meta.shard_fingerprints,
+            "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        sweep_stale_siblings(self.target)
+        with atomic_dir(self.target, replace=True) as tmp:
+            for shard in self.dataset.meta.shards:
+                # Same filesystem: hard links make the staging files the final ones without copying.
+                src = self.staging / shard
+                try:
+                    (tmp / shard).hardlink_to(src)
+                except OSError:
+                    shutil.copy2(src, tmp / shard)
+            atomic_write_json(tmp / "meta.json", full_meta)
+        shutil.rmtree(self.staging, ignore_errors=True)
+        return self.target

@@ -1,0 +1,300 @@
+"""RECON HDF5 -> dataset format v1.
+
+One HDF5 file is one trajectory (``traj_id`` = the file's stem). Files are read one at a time per worker
+process, so memory stays flat in the size of the dataset; the parent writes the trajectories in sorted
+order through :class:`~datatools.dataset.DatasetWriter`, which makes the whole conversion atomic.
+
+Timestamps: the root attribute ``aligning_times`` has T+2 entries for T steps. Entry 0 is the rollout's
+start marker (in the real sample it lies 0.6 ms before the first step), entries 1..T are the steps'
+times (0.25-0.30 s apart, ~3.6 Hz) and entry T+1 the end marker. Checked on the real sample: with
+entries 1..T the displacement between consecutive poses matches ``jackal/linear_velocity`` x dt better
+than with entries 0..T-1 or 2..T+1 (tests/datatools/test_recon.py).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pyarrow as pa
+from tqdm import tqdm
+
+from datatools import images
+from datatools.dataset import DatasetWriter
+from datatools.errors import InputError, OutputExistsError, RevindError
+from datatools.world_frame import WorldFrameConfig, derive_heading
+
+REQUIRED_KEYS = (
+    "gps/latlong",
+    "gps/is_fixed",
+    "jackal/position",
+    "jackal/yaw",
+    "commands/linear_velocity",
+    "commands/angular_velocity",
+    "collision/any",
+)
+COLLISION_KINDS = ("physical", "close", "flipped", "stuck", "outside_geofence")
+CAMERAS = {"left": "images/rgb_left", "right": "images/rgb_right"}
+
+
+@dataclass(frozen=True)
+class ReconOptions:
+    camera: str = "left"
+    world_frame: WorldFrameConfig = WorldFrameConfig()
+
+
+def find_sources(sources: Iterable[str | Path]) -> list[Path]:
+    """The .hdf5 files named or found (recursively) under the named folders, sorted by trajectory id."""
+    files: list[Path] = []
+    for src in sources:
+        p = Path(src)
+        if p.is_dir():
+            files += sorted(q for q in p.rglob("*") if q.suffix.lower() in (".hdf5", ".h5") and q.is_file())
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError("no such file or folder", path=p, hint="pass .hdf5 files or folders of them")
+    if not files:
+        raise InputError("no .hdf5 files found", path=", ".join(map(str, sources)))
+    by_id: dict[str, Path] = {}
+    for f in files:
+        if f.stem in by_id and by_id[f.stem].resolve() != f.resolve():
+            raise InputError(
+                f"two sources share the trajectory id {f.stem!r} (also {by_id[f.stem]})",
+                path=f,
+                hint="convert them into separate datasets",
+            )
+        by_id[f.stem] = f
+    return [by_id[k] for k in sorted(by_id)]
+
+
+def step_times(aligning_times: np.ndarray, num_steps: int, path: Path) -> np.ndarray:
+    """The steps' timestamps from ``aligning_times`` (see the module docstring)."""
+    a = np.asarray(aligning_times, dtype=np.float64).ravel()
+    if len(a) == num_steps + 2:
+        return a[1 : num_steps + 1]
+    if len(a) == num_steps:
+        return a
+    raise InputError(
+        f"has {len(a)} entries for {num_steps} steps (expected {num_steps + 2})",
+        path=path,
+        field="aligning_times",
+        hint="the file is not in the RECON layout",
+    )
+
+
+def _read(h5: h5py.File, key: str, path: Path, length: int | None) -> np.ndarray:
+    if key not in h5:
+        raise InputError("missing required key", path=path, field=key, hint="the file is not in the RECON layout")
+    data = h5[key][()]
+    if length is not None and len(data) != length:
+        raise InputError(
+            f"has {len(data)} rows, {REQUIRED_KEYS[0]} has {length}",
+            path=path,
+            field=key,
+            hint="datasets of one file must have one row per step",
+        )
+    return data
+
+
+def _optional(h5: h5py.File, key: str, length: int, fill: float = np.nan, width: int | None = None) -> np.ndarray:
+    if key in h5 and len(h5[key]) == length:
+        return np.asarray(h5[key][()])
+    shape = (length,) if width is None else (length, width)
+    return np.full(shape, fill)
+
+
+def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
+    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
+
+
+def read_trajectory(path: str | Path, options: ReconOptions = ReconOptions()) -> tuple[pa.Table, dict[str, Any]]:
+    """Read one RECON file into a frames table (one trajectory) and its world-frame fit summary."""
+    path = Path(path)
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as err:
+        raise InputError(
+            f"not a readable HDF5 file ({str(err).split('(')[0].strip()})",
+            path=path,
+            hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
+        ) from err
+    with h5:
+        image_key = CAMERAS[options.camera]
+        if image_key not in h5:
+            raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
+        raw_images = h5[image_key][()]
+        n = len(raw_images)
+        if n == 0:
+            raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
+        latlong = _read(h5, "gps/latlong", path, n)
+        fixed = _read(h5, "gps/is_fixed", path, n).astype(bool)
+        position = _read(h5, "jackal/position", path, n)
+        yaw = _read(h5, "jackal/yaw", path, n).astype(np.float64)
+        cmd_lin = _read(h5, "commands/linear_velocity", path, n)
+        cmd_ang = _read(h5, "commands/angular_velocity", path, n)
+        coll_any = _read(h5, "collision/any", path, n).astype(bool)
+        if "aligning_times" not in h5.attrs:
+            raise InputError("missing root attribute", path=path, field="aligning_times")
+        stamps = step_times(h5.attrs["aligning_times"], n, path)
+        jpegs: list[bytes] = []
+        for i in range(n):
+            # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
+            b = bytes(raw_images[i])
+            if not images.is_jpeg(b):
+                raise InputError(
+                    f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
+                    path=path,
+                    field=image_key,
+                    hint="images must be JPEG; pass --on-error skip to leave this file out",
+                )
+            jpegs.append(b)
+        collisions = {k: _optional(h5, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
+        altitude = _optional(h5, "gps/altitude", n)
+        compass = _optional(h5, "imu/compass_bearing", n).astype(np.float64)
+        illuminance = _optional(h5, "android/illuminance", n)
+        odo_lin = _optional(h5, "jackal/linear_velocity", n)
+        odo_ang = _optional(h5, "jackal/angular_velocity", n)
+        imu_gyro = _optional(h5, "imu/angular_velocity", n, width=3)
+        imu_acc = _optional(h5, "imu/linear_acceleration", n, width=3)
+        lidar = _optional(h5, "lidar", n, width=360)
+        rollout = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
+
+    lat = np.where(fixed, latlong[:, 0], np.nan).astype(np.float64)
+    lon = np.where(fixed, latlong[:, 1], np.nan).astype(np.float64)
+    x = position[:, 0].astype(np.float64)
+    y = position[:, 1].astype(np.float64)
+    # RECON's compass bearing is clockwise from north (radians); ENU heading is counter-clockwise from east.
+    compass_enu = np.pi / 2 - compass
+    fit = derive_heading(lat, lon, x, y, yaw, compass_enu, options.world_frame)
+    traj_id = path.stem
+    columns: dict[str, pa.Array] = {
+        "traj_id": pa.array([traj_id] * n, pa.string()),
+        "step": pa.array(np.arange(n, dtype=np.int32)),
+        "timestamp": pa.array(stamps, pa.float64()),
+        "image": pa.array(jpegs, pa.binary()),
+        "lat": pa.array(lat),
+        "lon": pa.array(lon),
+        "x": pa.array(x),
+        "y": pa.array(y),
+        "yaw": pa.array(yaw),
+        "linear_velocity": pa.array(cmd_lin.astype(np.float32)),
+        "angular_velocity": pa.array(cmd_ang.astype(np.float32)),
+        "collision": pa.array(coll_any),
+        "heading": pa.array(fit.heading.astype(np.float64)),
+        "heading_source": pa.array([fit.source] * n, pa.string()),
+        "world_fit_residual": pa.array(np.full(n, fit.residual_m, np.float32)),
+        "gps_altitude": pa.array(altitude.astype(np.float64)),
+        "gps_is_fixed": pa.array(fixed),
+        "compass_bearing": pa.array(compass),
+        "illuminance": pa.array(illuminance.astype(np.float32)),
+        **{f"collision_{k}": pa.array(v) for k, v in collisions.items()},
+        "odom_linear_velocity": pa.array(odo_lin.astype(np.float32)),
+        "odom_angular_velocity": pa.array(odo_ang.astype(np.float32)),
+        "imu_angular_velocity": _fixed_list(imu_gyro, 3),
+        "imu_linear_acceleration": _fixed_list(imu_acc, 3),
+        "lidar": _fixed_list(lidar, 360),
+        "source_file": pa.array([path.name] * n, pa.string()),
+        "rollout_number": pa.array(np.full(n, rollout, np.int32)),
+    }
+    summary = {
+        "source": fit.source,
+        "residual_m": None if np.isnan(fit.residual_m) else round(fit.residual_m, 3),
+        "spread_m": round(fit.spread_m, 3),
+        "rotation": None if np.isnan(fit.rotation) else round(fit.rotation, 5),
+    }
+    return pa.table(columns), summary
+
+
+def _read_or_error(path: Path, options: ReconOptions) -> tuple[Path, Any]:
+    try:
+        return path, read_trajectory(path, options)
+    except RevindError as err:
+        return path, err
+    except Exception as err:  # noqa: BLE001 - any unreadable file is reported, never a traceback
+        return path, InputError(f"cannot be read ({type(err).__name__}: {err})", path=path)
+
+
+def _ordered_results(files: Sequence[Path], options: ReconOptions, workers: int) -> Iterator[tuple[Path, Any]]:
+    if workers <= 1:
+        for f in files:
+            yield _read_or_error(f, options)
+        return
+    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+        window = workers * 2
+        pending: list[cf.Future] = []
+        it = iter(files)
+        for f in it:
+            pending.append(pool.submit(_read_or_error, f, options))
+            if len(pending) >= window:
+                break
+        while pending:
+            fut = pending.pop(0)
+            yield fut.result()
+            nxt = next(it, None)
+            if nxt is not None:
+                pending.append(pool.submit(_read_or_error, nxt, options))
+
+
+@dataclass
+class ConversionReport:
+    output: Path
+    frames: int
+    trajectories: int
+    skipped: list[tuple[str, str]]
+
+
+def convert_recon(
+    sources: Iterable[str | Path],
+    output: str | Path,
+    *,
+    camera: str = "left",
+    workers: int | None = None,
+    on_error: str = "fail",
+    overwrite: bool = False,
+    progress: bool = True,
+    name: str | None = None,
+) -> ConversionReport:
+    """Convert RECON HDF5 files (or folders of them) into a new dataset at ``output``."""
+    if camera not in CAMERAS:
+        raise InputError(f"unknown camera {camera!r}", field="--camera", hint="use left or right")
+    output = Path(output)
+    if output.exists() and not overwrite:
+        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+    files = find_sources(sources)
+    options = ReconOptions(camera=camera)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(files)))
+    skipped: list[tuple[str, str]] = []
+    frames = 0
+    written = 0
+    with DatasetWriter(
+        output,
+        name=name or output.name,
+        sources=[str(f) for f in files],
+        converter={"kind": "recon", "camera": camera},
+        overwrite=overwrite,
+    ) as writer:
+        bar = tqdm(total=len(files), unit="file", desc="convert recon", disable=not progress)
+        for path, result in _ordered_results(files, options, workers):
+            bar.update(1)
+            if isinstance(result, RevindError):
+                if on_error == "skip":
+                    skipped.append((str(path), result.one_line()))
+                    continue
+                raise result
+            table, summary = result
+            writer.add_trajectory(table, summary)
+            frames += table.num_rows
+            written += 1
+            bar.set_postfix(frames=frames)
+        bar.close()
+        if written == 0:
+            raise InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
+    return ConversionReport(output=output, frames=frames, trajectories=written, skipped=skipped)
