@@ -84,7 +84,8 @@ def format_info(info: dict[str, Any]) -> str:
     img = info["image"]
     lines = [
         f"dataset      {info['name']}  ({info['path']})",
-        f"format       {info['format']} v{info['version']}, {info['shards']} shard(s), fingerprint {info['fingerprint'][:12]}",
+        f"format       {info['format']} v{info['version']}, {info['shards']} shard(s)",
+        f"fingerprint  {info['fingerprint'][:16]}",
         f"trajectories {info['trajectories']}",
         f"frames       {info['frames']}",
         f"duration     {info['duration_s']:.1f} s",
