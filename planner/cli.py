@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     datatools_cli.add_commands(sub)
+    # -- labelers and planner commands register here (one line each: module.add_commands(sub))
     from planner import demo
 
     demo.add_commands(sub)
