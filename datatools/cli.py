@@ -118,8 +118,12 @@ def format_info(info: dict[str, Any]) -> str:
 
 def _info(args: argparse.Namespace) -> int:
     ds = Dataset(args.dataset)
-    info = ds.info()
     problems = ds.check() if args.check else None
+    if problems:
+        for p in problems:
+            print(p, file=sys.stderr)
+        raise DatasetError(f"{len(problems)} problem(s) found", path=args.dataset, hint="see the lines above")
+    info = ds.info()
     if args.json:
         if problems is not None:
             info["problems"] = problems
@@ -127,9 +131,5 @@ def _info(args: argparse.Namespace) -> int:
     else:
         print(format_info(info))
         if problems is not None:
-            print("check        " + ("ok" if not problems else f"{len(problems)} problem(s)"))
-    if problems:
-        for p in problems:
-            print(p, file=sys.stderr)
-        raise DatasetError(f"{len(problems)} problem(s) found", path=args.dataset, hint="see the lines above")
+            print("check        ok")
     return 0

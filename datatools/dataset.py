@@ -473,7 +473,13 @@ class Dataset:
 
     # -- frames
     def read_shard(self, index: int, columns: Sequence[str] | None = None) -> pa.Table:
-        return pq.read_table(self.shard_path(index), columns=list(columns) if columns else None)
+        path = self.shard_path(index)
+        try:
+            return pq.read_table(path, columns=list(columns) if columns else None)
+        except (pa.ArrowException, OSError) as err:
+            raise DatasetError(
+                f"unreadable shard ({err})", path=path, hint="run `revind info --check`; re-convert the dataset"
+            ) from err
 
     def iter_shards(self, columns: Sequence[str] | None = None) -> Iterator[tuple[int, pa.Table]]:
         for i in range(self.num_shards):
