@@ -24,6 +24,9 @@ class RevindError(Exception):
         self.hint = hint
         super().__init__(self.one_line())
 
+    def __reduce__(self):  # noqa: ANN204 - keep the fields when sent between processes
+        return _rebuild, (type(self), self.problem, self.path, self.field, self.hint)
+
     def one_line(self) -> str:
         parts = [p for p in (self.path, self.field) if p]
         head = ": ".join(parts)
@@ -43,3 +46,9 @@ class DatasetError(RevindError):
 
 class OutputExistsError(RevindError):
     """The output path exists already and would be overwritten."""
+
+
+def _rebuild(
+    cls: type[RevindError], problem: str, path: str | None, field: str | None, hint: str | None
+) -> RevindError:
+    return cls(problem, path=path, field=field, hint=hint)

@@ -14,8 +14,9 @@ than with entries 0..T-1 or 2..T+1 (tests/datatools/test_recon.py).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import multiprocessing as mp
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from datatools import images
-from datatools.dataset import DatasetWriter
+from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter, image_digests
 from datatools.errors import InputError, OutputExistsError, RevindError
 from datatools.world_frame import WorldFrameConfig, derive_heading
 
@@ -115,8 +116,13 @@ def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
 
 
-def read_trajectory(path: str | Path, options: ReconOptions = ReconOptions()) -> tuple[pa.Table, dict[str, Any]]:
-    """Read one RECON file into a frames table (one trajectory) and its world-frame fit summary."""
+def read_trajectory(
+    path: str | Path, options: ReconOptions = ReconOptions()
+) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
+    """Read one RECON file into a frames table (one trajectory) and its world-frame fit summary.
+
+    Also returns the images' digests for the dataset fingerprint (computed here, in the worker).
+    """
     path = Path(path)
     try:
         h5 = h5py.File(path, "r")
@@ -210,37 +216,106 @@ def read_trajectory(path: str | Path, options: ReconOptions = ReconOptions()) ->
         "spread_m": round(fit.spread_m, 3),
         "rotation": None if np.isnan(fit.rotation) else round(fit.rotation, 5),
     }
-    return pa.table(columns), summary
+    return pa.table(columns), summary, image_digests(jpegs)
 
 
-def _read_or_error(path: Path, options: ReconOptions) -> tuple[Path, Any]:
+def _read_or_error(path: Path, options: ReconOptions) -> tuple[pa.Table, dict[str, Any], list[bytes]] | RevindError:
     try:
-        return path, read_trajectory(path, options)
+        return read_trajectory(path, options)
     except RevindError as err:
-        return path, err
+        return err
     except Exception as err:  # noqa: BLE001 - any unreadable file is reported, never a traceback
-        return path, InputError(f"cannot be read ({type(err).__name__}: {err})", path=path)
+        return InputError(f"cannot be read ({type(err).__name__}: {err})", path=path)
 
 
-def _ordered_results(files: Sequence[Path], options: ReconOptions, workers: int) -> Iterator[tuple[Path, Any]]:
-    if workers <= 1:
+def first_fix(files: Sequence[Path]) -> tuple[float, float] | None:
+    """The first GPS fix of the first file that has one: the dataset's origin for east/north."""
+    for f in files:
+        try:
+            with h5py.File(f, "r") as h:
+                latlong = h["gps/latlong"][()]
+                fixed = h["gps/is_fixed"][()].astype(bool)
+        except (OSError, KeyError):
+            continue
+        ok = fixed & np.isfinite(latlong).all(axis=1) if len(fixed) == len(latlong) else np.zeros(0, bool)
+        if ok.any():
+            i = int(np.argmax(ok))
+            return float(latlong[i, 0]), float(latlong[i, 1])
+    return None
+
+
+_progress_queue: Any = None
+
+
+def _init_worker(queue: Any) -> None:
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _convert_segment(
+    files: Sequence[Path], segment: ShardSequenceWriter, options: ReconOptions, on_error: str
+) -> tuple[SegmentResult, list[tuple[str, str]]]:
+    """Convert a contiguous run of files into one segment of shards (runs in a worker process)."""
+    skipped: list[tuple[str, str]] = []
+    try:
         for f in files:
-            yield _read_or_error(f, options)
-        return
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        window = workers * 2
-        pending: list[cf.Future] = []
-        it = iter(files)
-        for f in it:
-            pending.append(pool.submit(_read_or_error, f, options))
-            if len(pending) >= window:
-                break
-        while pending:
-            fut = pending.pop(0)
-            yield fut.result()
-            nxt = next(it, None)
-            if nxt is not None:
-                pending.append(pool.submit(_read_or_error, nxt, options))
+            result = _read_or_error(f, options)
+            if isinstance(result, RevindError):
+                if on_error != "skip":
+                    raise result
+                skipped.append((str(f), result.one_line()))
+            else:
+                segment.add_trajectory(*result)
+            if _progress_queue is not None:
+                _progress_queue.put(1)
+        return segment.close(), skipped
+    except BaseException:
+        segment.abort()
+        raise
+
+
+def split_runs(files: Sequence[Path], workers: int, min_bytes: int = 64 * 2**20) -> list[list[Path]]:
+    """Contiguous runs of files of similar total size: at most 4 per worker, each ~``min_bytes`` or more."""
+    sizes = np.array([f.stat().st_size for f in files], dtype=np.float64)
+    total = float(sizes.sum())
+    count = int(max(1, min(len(files), workers * 4, total // min_bytes)))
+    if count == 1:
+        return [list(files)]
+    bounds = np.searchsorted(np.cumsum(sizes), np.linspace(0, total, count + 1)[1:-1])
+    runs, start = [], 0
+    for b in list(bounds) + [len(files)]:
+        b = max(int(b), start + 1) if start < len(files) else start
+        if b > start:
+            runs.append(list(files[start:b]))
+        start = b
+    return runs
+
+
+def _run_parallel(
+    runs: list[list[Path]], writer: DatasetWriter, options: ReconOptions, on_error: str, workers: int, bar: tqdm
+) -> list[tuple[SegmentResult, list[tuple[str, str]]]]:
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    with cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
+    ) as pool:
+        futures = [
+            pool.submit(_convert_segment, run, writer.segment_writer(i), options, on_error)
+            for i, run in enumerate(runs)
+        ]
+        try:
+            pending = set(futures)
+            while pending:
+                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    fut.result()  # raise the first error at once
+                while not queue.empty():
+                    bar.update(queue.get())
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return [f.result() for f in futures]
 
 
 @dataclass
@@ -271,30 +346,30 @@ def convert_recon(
     files = find_sources(sources)
     options = ReconOptions(camera=camera)
     workers = max(1, min(workers or os.cpu_count() or 1, len(files)))
+    runs = split_runs(files, workers) if workers > 1 else [list(files)]
     skipped: list[tuple[str, str]] = []
-    frames = 0
-    written = 0
     with DatasetWriter(
         output,
         name=name or output.name,
         sources=[str(f) for f in files],
         converter={"kind": "recon", "camera": camera},
         overwrite=overwrite,
+        origin=first_fix(files),
     ) as writer:
         bar = tqdm(total=len(files), unit="file", desc="convert recon", disable=not progress)
-        for path, result in _ordered_results(files, options, workers):
-            bar.update(1)
-            if isinstance(result, RevindError):
-                if on_error == "skip":
-                    skipped.append((str(path), result.one_line()))
-                    continue
-                raise result
-            table, summary = result
-            writer.add_trajectory(table, summary)
-            frames += table.num_rows
-            written += 1
-            bar.set_postfix(frames=frames)
+        if len(runs) == 1:
+            _init_worker(None)
+            segment, skips = _convert_segment(runs[0], writer.segment_writer(0), options, on_error)
+            bar.update(len(files))
+            results = [(segment, skips)]
+        else:
+            results = _run_parallel(runs, writer, options, on_error, workers, bar)
         bar.close()
+        for segment, skips in results:
+            writer.add_segment(segment)
+            skipped += skips
+        frames = sum(sum(seg.rows) for seg, _ in results)
+        written = sum(seg.num_trajectories for seg, _ in results)
         if written == 0:
             raise InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
     return ConversionReport(output=output, frames=frames, trajectories=written, skipped=skipped)

@@ -22,7 +22,7 @@ def multi_shard(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     out = tmp / "ds"
     with DatasetWriter(out, max_shard_rows=600) as w:
         for i in range(5):
-            table, summary = read_trajectory(write_recon_file(tmp / f"t{i}_r01.hdf5", 300, seed=i))
+            table, summary, _ = read_trajectory(write_recon_file(tmp / f"t{i}_r01.hdf5", 300, seed=i))
             w.add_trajectory(table, summary)
     return Dataset(out)
 
@@ -70,8 +70,8 @@ def test_fingerprint_is_deterministic_and_detects_changes(multi_shard: Dataset, 
 
 
 def test_writer_refuses_unsorted_and_gapped_input(tmp_path: Path) -> None:
-    t1, _ = read_trajectory(write_recon_file(tmp_path / "b_r01.hdf5", 10))
-    t0, _ = read_trajectory(write_recon_file(tmp_path / "a_r01.hdf5", 10))
+    t1, _, _ = read_trajectory(write_recon_file(tmp_path / "b_r01.hdf5", 10))
+    t0, _, _ = read_trajectory(write_recon_file(tmp_path / "a_r01.hdf5", 10))
     with pytest.raises(DatasetError, match="sorted"), DatasetWriter(tmp_path / "ds") as w:
         w.add_trajectory(t1)
         w.add_trajectory(t0)
