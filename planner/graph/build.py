@@ -1,0 +1,438 @@
+"""Graph building (Alg. 3 with DESIGN.md's corrections): nodes, candidate pairs, edges, costs, pruning.
+
+Nodes are frames of the target environment's traversals, one every ``spacing_m`` metres of travel.
+Encoder features are computed once per node; the distance head and the value heads are evaluated in
+batches, only for candidate pairs from a KD-tree (GPS distance under the candidate radius), never all N².
+Edges are directed: i->j and j->i are separate evaluations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from scipy.spatial import cKDTree
+
+from datatools.dataset import Dataset
+from planner.geometry import relative_goal
+from planner.graph.errors import GraphError
+from planner.graph.model import DISTANCE_GRAPH, EDGE_COST_MODES, ValueModel, edge_costs
+from planner.graph.prune import prune_edges
+
+KIND_TEMPORAL = 0
+KIND_LEARNED = 1
+KIND_NAMES = {KIND_TEMPORAL: "temporal", KIND_LEARNED: "learned"}
+
+
+@dataclass
+class GraphConfig:
+    """Hyperparameters of graph building (defaults: DESIGN.md and the paper)."""
+
+    spacing_m: float = 3.0
+    """Travel distance between consecutive nodes of one traversal."""
+    tau_steps: float = 50.0
+    """Learned edge when the distance head's step estimate d < tau."""
+    eta_m: float = 100.0
+    """The paper's cap on the GPS distance of a learned edge."""
+    rho_factor: float = 1.5
+    """The candidate radius is min(eta, rho_factor x the run's 99th-percentile training distance)."""
+    gap_s: float = 1.0
+    """epsilon: no temporal edge across a recording gap longer than this."""
+    edge_cost: str = "undiscounted"
+    """``undiscounted`` (d · V_r / V_dist, floored at 0.5 · k_min · d) or ``neg-v`` (the paper's -V)."""
+    prune: bool = True
+    batch_size: int = 8192
+    """Pairs per call of the heads."""
+    heading_min_travel_m: float = 0.5
+    """Direction-of-travel fallback heading: displacement needed to trust it."""
+
+    def __post_init__(self) -> None:
+        if self.edge_cost not in EDGE_COST_MODES:
+            raise GraphError(
+                f"edge cost {self.edge_cost!r} unknown", field="edge_cost", hint=f"one of {EDGE_COST_MODES}"
+            )
+        for name in ("spacing_m", "tau_steps", "eta_m", "rho_factor", "gap_s"):
+            if not getattr(self, name) > 0:
+                raise GraphError(f"must be > 0, got {getattr(self, name)}", field=name)
+
+    def candidate_radius(self, max_training_rho: float) -> float:
+        return float(min(self.eta_m, self.rho_factor * max_training_rho))
+
+
+# ------------------------------------------------------------------------------------------------ nodes
+
+
+@dataclass
+class NodeSet:
+    """Graph nodes: one dataset frame each, in traversal order."""
+
+    row: np.ndarray
+    """Global dataset row of each node's frame (int64)."""
+    traj_id: list[str]
+    step: np.ndarray
+    timestamp: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    heading: np.ndarray
+    heading_source: list[str]
+    """``dataset`` (the world-frame heading column) or ``travel`` (direction of travel: heading was NaN)."""
+    temporal: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    """(M, 2) node index pairs (i, i+1) joined by a temporal edge."""
+    temporal_frames: list[tuple[int, int]] = field(default_factory=list)
+    """Global (first, last) dataset rows of the recording between the two nodes of each temporal edge."""
+
+    def __len__(self) -> int:
+        return len(self.row)
+
+    def to_table(self) -> pa.Table:
+        return pa.table(
+            {
+                "node": pa.array(np.arange(len(self), dtype=np.int32)),
+                "row": pa.array(self.row, pa.int64()),
+                "traj_id": pa.array(self.traj_id, pa.string()),
+                "step": pa.array(self.step, pa.int32()),
+                "timestamp": pa.array(self.timestamp, pa.float64()),
+                "lat": pa.array(self.lat, pa.float64()),
+                "lon": pa.array(self.lon, pa.float64()),
+                "east": pa.array(self.east, pa.float64()),
+                "north": pa.array(self.north, pa.float64()),
+                "heading": pa.array(self.heading, pa.float64()),
+                "heading_source": pa.array(self.heading_source, pa.string()),
+            }
+        )
+
+
+def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> NodeSet:
+    """Nodes every ``spacing_m`` of travel along each traversal of ``frames`` (sorted by traj_id, step).
+
+    ``frames`` needs traj_id, step, timestamp, lat, lon, east, north, heading. Frames without a GPS fix
+    cannot be nodes. A recording gap over ``gap_s`` starts a new chain (no temporal edge across it).
+    """
+    traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
+    cols = {
+        c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+        for c in ("timestamp", "lat", "lon", "east", "north", "heading")
+    }
+    step = frames.column("step").to_numpy(zero_copy_only=False)
+    n = len(traj)
+    if n == 0:
+        raise GraphError("the dataset has no frames", field="frames")
+    starts = np.flatnonzero(np.r_[True, traj[1:] != traj[:-1]])
+    ends = np.r_[starts[1:], n]
+    picked: list[int] = []
+    headings: list[float] = []
+    sources: list[str] = []
+    temporal: list[tuple[int, int]] = []
+    temporal_frames: list[tuple[int, int]] = []
+    for a, b in zip(starts, ends, strict=True):
+        e, nn, t = cols["east"][a:b], cols["north"][a:b], cols["timestamp"][a:b]
+        valid = np.isfinite(e) & np.isfinite(nn) & np.isfinite(cols["lat"][a:b]) & np.isfinite(cols["lon"][a:b])
+        gap_after = np.r_[np.diff(t) > config.gap_s, False]
+        last: int | None = None  # local index of the previous node of this chain
+        travelled = 0.0
+        prev_valid: int | None = None
+        for k in range(b - a):
+            if valid[k]:
+                if prev_valid is not None:
+                    travelled += float(np.hypot(e[k] - e[prev_valid], nn[k] - nn[prev_valid]))
+                if last is None or travelled >= config.spacing_m:
+                    node = len(picked)
+                    picked.append(a + k)
+                    h, src = _node_heading(e, nn, cols["heading"][a:b], valid, k, config.heading_min_travel_m)
+                    headings.append(h)
+                    sources.append(src)
+                    if last is not None:
+                        temporal.append((node - 1, node))
+                        temporal_frames.append((a + last, a + k))
+                    last, travelled = k, 0.0
+                prev_valid = k
+            if gap_after[k]:
+                last, travelled, prev_valid = None, 0.0, None
+    if not picked:
+        raise GraphError("no frame has a GPS fix: a graph needs positions", field="lat", hint="use a dataset with GPS")
+    idx = np.asarray(picked, dtype=np.int64)
+    return NodeSet(
+        row=idx + row_offset,
+        traj_id=[str(s) for s in traj[idx]],
+        step=step[idx].astype(np.int32),
+        timestamp=cols["timestamp"][idx],
+        lat=cols["lat"][idx],
+        lon=cols["lon"][idx],
+        east=cols["east"][idx],
+        north=cols["north"][idx],
+        heading=np.asarray(headings, dtype=np.float64),
+        heading_source=sources,
+        temporal=np.asarray(temporal, dtype=np.int64).reshape(-1, 2),
+        temporal_frames=[(f + row_offset, g + row_offset) for f, g in temporal_frames],
+    )
+
+
+def _node_heading(
+    east: np.ndarray, north: np.ndarray, heading: np.ndarray, valid: np.ndarray, k: int, min_travel: float
+) -> tuple[float, str]:
+    if np.isfinite(heading[k]):
+        return float(heading[k]), "dataset"
+    dist = np.hypot(east - east[k], north - north[k])
+    far = valid & (dist >= min_travel)
+    ahead = np.flatnonzero(far[k + 1 :])
+    if ahead.size:
+        j = k + 1 + int(ahead[0])
+        return float(np.arctan2(north[j] - north[k], east[j] - east[k])), "travel"
+    behind = np.flatnonzero(far[:k])
+    if behind.size:
+        j = int(behind[-1])
+        return float(np.arctan2(north[k] - north[j], east[k] - east[j])), "travel"
+    return 0.0, "unknown"
+
+
+# ---------------------------------------------------------------------------------------------- edges
+
+
+@dataclass
+class EdgeSet:
+    """Directed edges of one reward's graph."""
+
+    src: np.ndarray
+    dst: np.ndarray
+    cost: np.ndarray
+    kind: np.ndarray
+    """uint8: 0 temporal, 1 learned."""
+    d: np.ndarray
+    """Step estimate of the distance head (learned) or the recorded step count (temporal)."""
+
+    def __len__(self) -> int:
+        return len(self.src)
+
+    def take(self, keep: np.ndarray) -> EdgeSet:
+        return EdgeSet(self.src[keep], self.dst[keep], self.cost[keep], self.kind[keep], self.d[keep])
+
+    def sorted(self) -> EdgeSet:
+        order = np.lexsort((self.dst, self.src))
+        return self.take(order)
+
+
+@dataclass
+class BuildResult:
+    nodes: NodeSet
+    features: np.ndarray
+    edges: dict[str, EdgeSet]
+    """Reward name (the run's, plus :data:`DISTANCE_GRAPH`) -> pruned edges."""
+    stats: dict[str, Any]
+    config: GraphConfig
+    radius_m: float
+    k_min: dict[str, float]
+
+
+def candidate_pairs(east: np.ndarray, north: np.ndarray, radius_m: float) -> np.ndarray:
+    """Directed pairs (i, j), i != j, whose GPS distance is under ``radius_m``: (M, 2), sorted."""
+    tree = cKDTree(np.column_stack([east, north]))
+    pairs = tree.query_pairs(radius_m, output_type="ndarray").astype(np.int64)
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    order = np.lexsort((both[:, 1], both[:, 0]))
+    return both[order]
+
+
+def pair_goals(nodes: NodeSet, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Goal vector ``[sin φ, cos φ, ρ]`` of node ``dst`` seen from node ``src`` (world frame)."""
+    return relative_goal(nodes.east[src], nodes.north[src], nodes.heading[src], nodes.east[dst], nodes.north[dst])
+
+
+def evaluate_pairs(
+    model: ValueModel,
+    features: np.ndarray,
+    nodes: NodeSet,
+    pairs: np.ndarray,
+    rewards: Sequence[str],
+    batch_size: int,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Heads on directed pairs, in batches: ``steps``, ``v_dist`` and ``v:<reward>`` arrays (M,)."""
+    m = len(pairs)
+    out = {"steps": np.empty(m), "v_dist": np.empty(m)} | {f"v:{r}": np.empty(m) for r in rewards}
+    for a in range(0, m, batch_size):
+        b = min(m, a + batch_size)
+        src, dst = pairs[a:b, 0], pairs[a:b, 1]
+        feats = features[src]
+        goals = pair_goals(nodes, src, dst)
+        out["steps"][a:b] = model.steps(feats, goals)
+        out["v_dist"][a:b] = model.distance_value(feats, goals)
+        for r in rewards:
+            out[f"v:{r}"][a:b] = model.value(feats, goals, r)
+        if progress is not None:
+            progress(b - a)
+    return out
+
+
+def build_graph(
+    nodes: NodeSet,
+    features: np.ndarray,
+    model: ValueModel,
+    rewards: Sequence[str],
+    k_min: dict[str, float],
+    config: GraphConfig,
+    recorded_costs: dict[str, np.ndarray] | None = None,
+    progress: bool = False,
+) -> BuildResult:
+    """Edges of every reward's graph (plus the distance head's) over the same ``nodes``.
+
+    ``k_min[r]`` is the smallest per-step cost of reward ``r`` (its floor). ``recorded_costs[r]`` gives,
+    where the dataset has the reward set, the true undiscounted cost of each temporal edge's recording
+    (aligned with ``nodes.temporal``); otherwise temporal edges are costed by the model like learned ones.
+    """
+    from tqdm import tqdm
+
+    rewards = list(rewards)
+    missing = [r for r in rewards if r not in k_min]
+    if missing:
+        raise GraphError(f"no per-step cost floor k_min for {missing}", field="k_min", hint="pass --k-min NAME=VALUE")
+    radius = config.candidate_radius(model.max_training_rho)
+    cand = candidate_pairs(nodes.east, nodes.north, radius)
+    temporal = nodes.temporal
+    # Temporal pairs are evaluated too (without a reward set their cost comes from the model).
+    if len(cand):
+        keys = cand[:, 0] * len(nodes) + cand[:, 1]
+        tkeys = temporal[:, 0] * len(nodes) + temporal[:, 1] if len(temporal) else np.zeros(0, np.int64)
+        cand = cand[~np.isin(keys, tkeys)]
+    pairs = np.concatenate([temporal, cand]) if len(temporal) else cand
+    graph_rewards = [r for r in rewards if r != DISTANCE_GRAPH]
+    with tqdm(total=len(pairs), desc="value heads on pairs", unit="pair", disable=not progress) as bar:
+        heads = evaluate_pairs(model, features, nodes, pairs, graph_rewards, config.batch_size, bar.update)
+    nt = len(temporal)
+    steps = heads["steps"]
+    learned = np.zeros(len(pairs), dtype=bool)
+    learned[nt:] = steps[nt:] < config.tau_steps
+    keep = np.zeros(len(pairs), dtype=bool)
+    keep[:nt] = True
+    keep |= learned
+    kind = np.where(np.arange(len(pairs)) < nt, KIND_TEMPORAL, KIND_LEARNED).astype(np.uint8)
+    d = steps.copy()
+    if nt:
+        d[:nt] = _recorded_steps(nodes)
+    all_graphs = [*graph_rewards, DISTANCE_GRAPH]
+    k_all = {**k_min, DISTANCE_GRAPH: 1.0}
+    edges: dict[str, EdgeSet] = {}
+    stats: dict[str, Any] = {
+        "nodes": len(nodes),
+        "candidate_pairs": int(len(cand)),
+        "temporal_edges": int(nt),
+        "learned_edges": int(learned.sum()),
+        "radius_m": radius,
+        "graphs": {},
+    }
+    for r in all_graphs:
+        vr = None if r == DISTANCE_GRAPH else heads[f"v:{r}"]
+        cost = edge_costs(d, vr, heads["v_dist"], k_all[r], config.edge_cost)
+        temporal_source = "model"
+        if nt and recorded_costs and r in recorded_costs and config.edge_cost == "undiscounted":
+            cost[:nt] = np.maximum(recorded_costs[r], 0.5 * k_all[r] * np.maximum(d[:nt], 1.0))
+            temporal_source = "reward set"
+        es = EdgeSet(pairs[keep, 0], pairs[keep, 1], cost[keep], kind[keep], d[keep].astype(np.float32)).sorted()
+        before = len(es)
+        if config.prune:
+            es = es.take(prune_edges(len(nodes), es.src, es.dst, es.cost))
+        edges[r] = es
+        stats["graphs"][r] = {
+            "edges_before_pruning": int(before),
+            "edges_after_pruning": int(len(es)),
+            "temporal_after_pruning": int((es.kind == KIND_TEMPORAL).sum()),
+            "k_min": k_all[r],
+            "temporal_cost_source": temporal_source,
+        }
+    return BuildResult(nodes, features, edges, stats, config, radius, k_all)
+
+
+def _recorded_steps(nodes: NodeSet) -> np.ndarray:
+    return np.asarray([g - f for f, g in nodes.temporal_frames], dtype=np.float64)
+
+
+def recorded_temporal_costs(nodes: NodeSet, rewards_per_frame: np.ndarray) -> np.ndarray:
+    """Undiscounted cost of each temporal edge's recording: the sum of -r over its frames [first, last)."""
+    k = -np.asarray(rewards_per_frame, dtype=np.float64)
+    csum = np.r_[0.0, np.cumsum(k)]
+    first = np.asarray([f for f, _ in nodes.temporal_frames], dtype=np.int64)
+    last = np.asarray([g for _, g in nodes.temporal_frames], dtype=np.int64)
+    return csum[last] - csum[first]
+
+
+# ------------------------------------------------------------------------------------ dataset -> graph
+
+
+def node_features(
+    dataset: Dataset, nodes: NodeSet, model: ValueModel, batch: int = 256, progress: bool = False
+) -> np.ndarray:
+    """Encoder features of every node's frame, computed once (frames cache when the IQL package has it)."""
+    from tqdm import tqdm
+
+    cache = _frames_cache(dataset, model)
+    out: list[np.ndarray] = []
+    for a in tqdm(range(0, len(nodes), batch), desc="node features", unit="batch", disable=not progress):
+        rows = nodes.row[a : a + batch]
+        frames = np.asarray(cache[rows]) if cache is not None else model.preprocess(dataset.read_images(rows))
+        out.append(np.asarray(model.encode(frames), dtype=np.float32))
+    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
+
+
+def _frames_cache(dataset: Dataset, model: ValueModel) -> np.ndarray | None:
+    try:
+        from planner.iql.frames_cache import frames_for
+    except ImportError:
+        return None
+    return frames_for(dataset, size=tuple(model.image_size))
+
+
+def reward_floors(dataset: Dataset, rewards: Iterable[str], given: dict[str, float]) -> tuple[dict, dict]:
+    """k_min per reward (given > the dataset's reward set) and, where present, per-frame rewards."""
+    floors: dict[str, float] = {}
+    per_frame: dict[str, np.ndarray] = {}
+    have = set(dataset.rewards())
+    for r in rewards:
+        if r == DISTANCE_GRAPH:
+            continue
+        if r in have:
+            values = dataset.read_column_set("rewards", r, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
+            per_frame[r] = values.astype(np.float64)
+            floors[r] = float(-np.max(values))
+        if r in given:
+            floors[r] = float(given[r])
+        if r in floors and not floors[r] > 0:
+            raise GraphError(f"k_min of {r!r} is {floors[r]}, must be > 0", field=f"rewards/{r}")
+    return floors, per_frame
+
+
+def build_from_dataset(
+    dataset: Dataset,
+    model: ValueModel,
+    rewards: Sequence[str] | None = None,
+    config: GraphConfig | None = None,
+    k_min: dict[str, float] | None = None,
+    progress: bool = False,
+) -> BuildResult:
+    """Nodes from ``dataset``'s traversals, features once per node, then :func:`build_graph`."""
+    config = config or GraphConfig()
+    rewards = list(rewards) if rewards else list(model.reward_names)
+    unknown = [r for r in rewards if r not in model.reward_names and r != DISTANCE_GRAPH]
+    if unknown:
+        raise GraphError(
+            f"the run has no value head for {unknown} (it has {model.reward_names})",
+            field="reward",
+            hint="pick rewards the run was trained on",
+        )
+    if dataset.origin is None:
+        raise GraphError("the dataset has no GPS origin", path=dataset.path, field="origin")
+    frames = dataset.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading"])
+    nodes = select_nodes(frames, config)
+    floors, per_frame = reward_floors(dataset, rewards, k_min or {})
+    recorded = {r: recorded_temporal_costs(nodes, v) for r, v in per_frame.items()} if len(nodes.temporal) else {}
+    features = node_features(dataset, nodes, model, progress=progress)
+    result = build_graph(nodes, features, model, rewards, floors, config, recorded, progress)
+    result.stats["heading_sources"] = {s: nodes.heading_source.count(s) for s in sorted(set(nodes.heading_source))}
+    return result
+
+
+def config_dict(config: GraphConfig) -> dict[str, Any]:
+    return asdict(config)

@@ -1,0 +1,260 @@
+"""The graph directory and its loading into CSR.
+
+::
+
+    GRAPH_DIR/
+      graph.json       format, version, rewards, run and dataset fingerprints, thresholds, edge counts
+      nodes.parquet    node, row, traj_id, step, timestamp, lat, lon, east, north, heading, heading_source
+      edges.parquet    reward, src, dst, cost, kind ("temporal"|"learned"), d; sorted by (reward, src, dst)
+      features.npy     (N, F) float32 encoder features of the nodes (joining a start image by V)
+
+One graph per reward over the same nodes: the ``reward`` column selects the edges of one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from datatools.atomic import atomic_dir, atomic_write_json
+from datatools.errors import OutputExistsError
+from datatools.geo import en_to_latlon, latlon_to_en
+from planner.graph.build import KIND_NAMES, BuildResult
+from planner.graph.errors import GraphError
+
+FORMAT_NAME = "revind-graph"
+FORMAT_VERSION = 1
+GRAPH_FILE = "graph.json"
+NODES_FILE = "nodes.parquet"
+EDGES_FILE = "edges.parquet"
+FEATURES_FILE = "features.npy"
+
+
+def write_graph(
+    result: BuildResult,
+    output: str | Path,
+    *,
+    origin: tuple[float, float],
+    run_info: dict[str, Any],
+    dataset_info: dict[str, Any],
+    overwrite: bool = False,
+) -> Path:
+    """Write a built graph atomically into ``output``."""
+    output = Path(output)
+    if output.exists() and not overwrite:
+        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+    rewards = list(result.edges)
+    tables = []
+    for r in rewards:
+        es = result.edges[r]
+        tables.append(
+            pa.table(
+                {
+                    "reward": pa.array([r] * len(es), pa.string()),
+                    "src": pa.array(es.src, pa.int32()),
+                    "dst": pa.array(es.dst, pa.int32()),
+                    "cost": pa.array(es.cost, pa.float64()),
+                    "kind": pa.array([KIND_NAMES[int(k)] for k in es.kind], pa.string()),
+                    "d": pa.array(es.d, pa.float32()),
+                }
+            )
+        )
+    meta = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "name": output.name,
+        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "rewards": rewards,
+        "num_nodes": len(result.nodes),
+        "origin": [float(origin[0]), float(origin[1])],
+        "run": run_info,
+        "dataset": dataset_info,
+        "config": _jsonable(result.config.__dict__),
+        "thresholds": {
+            "tau_steps": result.config.tau_steps,
+            "radius_m": result.radius_m,
+            "eta_m": result.config.eta_m,
+            "gap_s": result.config.gap_s,
+            "spacing_m": result.config.spacing_m,
+        },
+        "edge_cost": result.config.edge_cost,
+        "k_min": result.k_min,
+        "stats": _jsonable(result.stats),
+    }
+    with atomic_dir(output, replace=overwrite) as tmp:
+        pq.write_table(result.nodes.to_table(), tmp / NODES_FILE, compression="zstd")
+        pq.write_table(pa.concat_tables(tables), tmp / EDGES_FILE, compression="zstd", row_group_size=65536)
+        np.save(tmp / FEATURES_FILE, np.ascontiguousarray(result.features, dtype=np.float32))
+        atomic_write_json(tmp / GRAPH_FILE, meta)
+    return output
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+@dataclass
+class RewardGraph:
+    """One reward's directed graph in CSR form; ``kind``/``d`` are aligned with ``csr.data``."""
+
+    name: str
+    csr: sp.csr_matrix
+    kind: np.ndarray
+    """uint8, 0 temporal, 1 learned (aligned with csr.data)."""
+    d: np.ndarray
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.csr.nnz)
+
+    def edge_index(self, u: int, v: int) -> int:
+        lo, hi = self.csr.indptr[u], self.csr.indptr[u + 1]
+        k = lo + int(np.searchsorted(self.csr.indices[lo:hi], v))
+        if k >= hi or self.csr.indices[k] != v:
+            raise KeyError((u, v))
+        return k
+
+
+@dataclass
+class Graph:
+    """A loaded graph directory: nodes, one CSR graph per reward, lazily the node features."""
+
+    path: Path
+    meta: dict[str, Any]
+    nodes: pa.Table
+    east: np.ndarray
+    north: np.ndarray
+    heading: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    graphs: dict[str, RewardGraph]
+    _features: np.ndarray | None = field(default=None, repr=False)
+    _tree: cKDTree | None = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("name") or self.path.name)
+
+    @property
+    def rewards(self) -> list[str]:
+        return list(self.graphs)
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.east)
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        o = self.meta["origin"]
+        return float(o[0]), float(o[1])
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(np.column_stack([self.east, self.north]))
+        return self._tree
+
+    @property
+    def features(self) -> np.ndarray:
+        if self._features is None:
+            path = self.path / FEATURES_FILE
+            if not path.is_file():
+                raise GraphError("missing", path=path, hint="rebuild the graph with `revind graph build`")
+            self._features = np.load(path, mmap_mode="r")
+        return self._features
+
+    def to_en(self, lat: Any, lon: Any) -> tuple[np.ndarray, np.ndarray]:
+        return latlon_to_en(lat, lon, self.origin)
+
+    def to_latlon(self, east: Any, north: Any) -> tuple[np.ndarray, np.ndarray]:
+        return en_to_latlon(east, north, self.origin)
+
+    def reward_graph(self, reward: str | None) -> RewardGraph:
+        if reward is None:
+            return self.graphs[self.rewards[0]]
+        if reward not in self.graphs:
+            raise GraphError(
+                f"no graph for reward {reward!r} (have: {', '.join(self.rewards)})",
+                path=self.path,
+                field="reward",
+                hint="build it with `revind graph build --reward NAME`",
+            )
+        return self.graphs[reward]
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "rewards": self.rewards,
+            "nodes": self.num_nodes,
+            "edges": {r: g.num_edges for r, g in self.graphs.items()},
+            "origin": list(self.origin),
+            "edge_cost": self.meta.get("edge_cost"),
+            "thresholds": self.meta.get("thresholds", {}),
+            "run": {k: v for k, v in self.meta.get("run", {}).items() if k != "path"},
+            "stats": {r: self.meta.get("stats", {}).get("graphs", {}).get(r, {}) for r in self.rewards},
+            "bounds": {
+                "east": [float(self.east.min()), float(self.east.max())],
+                "north": [float(self.north.min()), float(self.north.max())],
+            },
+        }
+
+
+def load_graph(path: str | Path) -> Graph:
+    """Load ``GRAPH_DIR``: nodes and one CSR per reward."""
+    path = Path(path)
+    meta_path = path / GRAPH_FILE
+    if not meta_path.is_file():
+        raise GraphError(f"missing {GRAPH_FILE}", path=path, hint="not a graph directory (`revind graph build`)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as err:
+        raise GraphError(f"invalid JSON ({err.msg}, line {err.lineno})", path=meta_path) from err
+    if meta.get("format") != FORMAT_NAME:
+        raise GraphError(f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", path=meta_path, field="format")
+    if meta.get("version") != FORMAT_VERSION:
+        raise GraphError(f"version {meta.get('version')!r} not supported", path=meta_path, field="version")
+    for file in (NODES_FILE, EDGES_FILE):
+        if not (path / file).is_file():
+            raise GraphError("missing", path=path / file, hint="rebuild the graph")
+    nodes = pq.read_table(path / NODES_FILE)
+    n = nodes.num_rows
+    if n != meta.get("num_nodes"):
+        raise GraphError(f"{n} nodes, graph.json says {meta.get('num_nodes')}", path=path / NODES_FILE)
+    edges = pq.read_table(path / EDGES_FILE)
+    reward_col = np.asarray(edges.column("reward").to_pylist(), dtype=object)
+    src = edges.column("src").to_numpy().astype(np.int64)
+    dst = edges.column("dst").to_numpy().astype(np.int64)
+    cost = edges.column("cost").to_numpy()
+    kind = (np.asarray(edges.column("kind").to_pylist(), dtype=object) == "learned").astype(np.uint8)
+    d = edges.column("d").to_numpy()
+    if len(src) and (src.min() < 0 or dst.min() < 0 or src.max() >= n or dst.max() >= n):
+        raise GraphError("edge endpoints outside the node range", path=path / EDGES_FILE, field="src")
+    if len(cost) and not np.all(cost > 0):
+        raise GraphError("edge costs must be strictly positive", path=path / EDGES_FILE, field="cost")
+    graphs: dict[str, RewardGraph] = {}
+    for r in meta["rewards"]:
+        sel = np.flatnonzero(reward_col == r)
+        order = sel[np.lexsort((dst[sel], src[sel]))]
+        indptr = np.r_[0, np.cumsum(np.bincount(src[order], minlength=n))].astype(np.int64)
+        csr = sp.csr_matrix((cost[order], dst[order].astype(np.int32), indptr), shape=(n, n))
+        graphs[r] = RewardGraph(r, csr, kind[order], d[order])
+
+    def col(c: str) -> np.ndarray:
+        return nodes.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+
+    return Graph(path, meta, nodes, col("east"), col("north"), col("heading"), col("lat"), col("lon"), graphs)
