@@ -38,6 +38,7 @@ def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     recon.add_argument("--json", action="store_true", help="print the report as JSON")
     recon.set_defaults(func=_convert_recon)
     # -- other converters register here (one line each: module.add_parser(convert_sub))
+    __import__("datatools.bags.cli", fromlist=["add_parser"]).add_parser(convert_sub)
 
     info = sub.add_parser("info", help="counts, columns, labels and rewards of a dataset")
     info.add_argument("dataset", metavar="DATASET")

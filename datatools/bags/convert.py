@@ -1,0 +1,444 @@
+"""Bags -> dataset format v1: ``revind convert bag SRC... -o DATASET``.
+
+Each source (a ``.bag``, ``.db3``, ``.mcap`` file or a rosbag2 folder) is one independent recording. Sources
+are sorted by name (their trajectory-id prefix); the trajectories of one source are its segments in
+recording order, ``<stem>_s0000``, ``<stem>_s0001``, ... (see :mod:`datatools.bags.sync` for the splits).
+
+Memory: messages stream through the synchroniser, which holds a short window of images; a trajectory is
+held until it ends (the dataset writer takes whole trajectories), which ``--max-segment-frames`` bounds.
+With ``--workers N`` the sources are read in N processes, each spooling its finished trajectories to Arrow
+files next to the output; the parent writes them in source order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from tqdm import tqdm
+
+from datatools import images
+from datatools.atomic import TMP_MARK
+from datatools.bags import messages as m
+from datatools.bags.containers import Container, open_container
+from datatools.bags.errors import BagError, SyncError
+from datatools.bags.sync import (
+    NS,
+    Candidate,
+    Matcher,
+    SyncConfig,
+    SyncStats,
+    segments,
+    select_frames,
+    split_on_gaps,
+    split_on_stops,
+)
+from datatools.bags.topics import TopicChoice, choose_topics
+from datatools.dataset import DatasetWriter
+from datatools.errors import OutputExistsError, RevindError
+from datatools.world_frame import WorldFrameConfig, derive_heading
+
+BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+CLOCKS = ("header", "log")
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    """Everything a conversion of one bag depends on."""
+
+    sync: SyncConfig = SyncConfig()
+    clock: str = "header"
+    """'header': the messages' header stamps (commands without a header use the recording time);
+    'log': the recording time of every message (for bags with bad stamps)."""
+    topics: dict[str, str | None] = field(default_factory=dict)
+    """Explicit topics by role (image, odom, gps, cmd, imu); 'none' switches an optional role off."""
+    profile: str = "generic"
+    jpeg_quality: int = 90
+    """Quality of JPEGs encoded from raw or PNG images (JPEG CompressedImage passes through)."""
+    world_frame: WorldFrameConfig = WorldFrameConfig()
+
+    def validate(self) -> None:
+        self.sync.validate()
+        if self.clock not in CLOCKS:
+            raise BagError(f"unknown clock {self.clock!r}", field="--clock", hint="header or log")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise BagError("must be within 1..100", field="--jpeg-quality")
+
+
+@dataclass
+class BagReport:
+    source: str
+    container: str = ""
+    topics: dict[str, str | None] = field(default_factory=dict)
+    trajectories: int = 0
+    frames: int = 0
+    fallback_used: bool = False
+    count_mismatch: dict[str, list[int]] = field(default_factory=dict)
+    """topic -> [promised by the metadata or index, yielded]."""
+    sync: SyncStats = field(default_factory=SyncStats)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class BagConversionReport:
+    output: Path
+    frames: int
+    trajectories: int
+    skipped: list[tuple[str, str]]
+    bags: list[BagReport]
+
+
+def find_sources(sources: Iterable[str | Path]) -> list[Path]:
+    """Bags named or found under folders (a folder with metadata.yaml is one rosbag2 bag), sorted by stem."""
+    found: list[Path] = []
+
+    def walk(folder: Path) -> None:
+        for entry in sorted(folder.iterdir()):
+            if entry.is_dir():
+                if (entry / "metadata.yaml").is_file():
+                    found.append(entry)
+                else:
+                    walk(entry)
+            elif entry.suffix.lower() in BAG_SUFFIXES:
+                found.append(entry)
+
+    for src in sources:
+        p = Path(src)
+        if p.is_dir() and not (p / "metadata.yaml").is_file():
+            walk(p)
+        elif p.exists():
+            found.append(p)
+        else:
+            raise BagError("no such file or folder", path=p, hint="pass .bag/.db3/.mcap files or rosbag2 folders")
+    if not found:
+        raise BagError("no bags found", path=", ".join(map(str, sources)), hint="expected .bag, .db3, .mcap or rosbag2")
+    by_stem: dict[str, Path] = {}
+    for f in found:
+        stem = bag_stem(f)
+        if stem in by_stem and by_stem[stem].resolve() != f.resolve():
+            raise BagError(
+                f"two sources share the trajectory id prefix {stem!r} (also {by_stem[stem]})",
+                path=f,
+                hint="rename one, or convert them into separate datasets",
+            )
+        by_stem[stem] = f
+    return [by_stem[k] for k in sorted(by_stem, key=lambda s: f"{s}_s")]
+
+
+def bag_stem(path: Path) -> str:
+    return path.name if path.is_dir() else path.stem
+
+
+# ------------------------------------------------------------------------------------ one bag
+
+
+def _stamp(msg: Any, log_ns: int, clock: str) -> int:
+    if clock == "log":
+        return log_ns
+    s = m.stamp_ns(msg)
+    return log_ns if s is None else s
+
+
+def _frame_stream(
+    container: Container,
+    choice: TopicChoice,
+    options: BagOptions,
+    stats: SyncStats,
+    tick: Callable[[int], None],
+) -> Iterator[Candidate]:
+    """Stage 1 of the pipeline: container messages -> matched candidates."""
+    roles = choice.role_of()
+    matcher = Matcher(options.sync, stats, roles.values())
+    types = choice.types
+    clock = options.clock
+    n = 0
+    for topic, log_ns, msg in container.messages(choice.topics()):
+        n += 1
+        if n % 256 == 0:
+            tick(256)
+        role = roles[topic]
+        msgtype = types[topic]
+        t = _stamp(msg, log_ns, clock)
+        try:
+            if role == "image":
+                yield from matcher.push_image(t, log_ns, m.image_payload(msg, msgtype))
+            elif role == "odom":
+                yield from matcher.push("odom", t, log_ns, m.odometry_values(msg))
+            elif role == "gps":
+                yield from matcher.push("gps", t, log_ns, m.gps_values(msg))
+            elif role == "cmd":
+                yield from matcher.push("cmd", t, log_ns, m.cmd_values(msg, msgtype))
+            else:
+                yield from matcher.push("imu", t, log_ns, m.imu_values(msg))
+        except RevindError as err:
+            if err.path is None:
+                err = type(err)(err.problem, path=container.path, field=err.field or topic, hint=err.hint)
+            raise err from None
+    tick(n % 256)
+    yield from matcher.finish()
+
+
+def _encode(frames: Iterable[Candidate], options: BagOptions, path: Path) -> Iterator[Candidate]:
+    """JPEG of each selected frame; refuses images whose size changes within the bag."""
+    size: tuple[int, int] | None = None
+    for f in frames:
+        f.jpeg = f.payload.jpeg(options.jpeg_quality)  # type: ignore[union-attr]
+        f.payload = None
+        this = images.jpeg_size(f.jpeg)
+        if this is None:
+            raise BagError("an image is not a readable JPEG", path=path, field="image", hint="the bag is corrupt")
+        if size is None:
+            size = this
+        elif this != size:
+            raise SyncError(
+                f"image size changes from {size[0]}x{size[1]} to {this[0]}x{this[1]} at {f.stamp / NS:.3f} s",
+                path=path,
+                field="image",
+                hint="convert one camera resolution per dataset (split the bag at the change)",
+            )
+        yield f
+
+
+def _nan_cols(rows: list[tuple[float, ...] | None], width: int) -> np.ndarray:
+    out = np.full((len(rows), width), np.nan)
+    for i, r in enumerate(rows):
+        if r is not None:
+            out[i] = r
+    return out
+
+
+def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
+    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
+
+
+def segment_table(
+    frames: list[Candidate], traj_id: str, source: str, options: BagOptions
+) -> tuple[pa.Table, dict[str, Any]]:
+    """One trajectory's frames table and its world-frame fit summary."""
+    n = len(frames)
+    odom = np.array([f.odom for f in frames], dtype=np.float64)
+    gps = _nan_cols([f.gps for f in frames], 4)
+    cmd = _nan_cols([f.cmd for f in frames], 2)
+    imu = _nan_cols([f.imu for f in frames], 6)
+    x, y, yaw = odom[:, 0], odom[:, 1], odom[:, 2]
+    lat, lon = gps[:, 0], gps[:, 1]
+    fit = derive_heading(lat, lon, x, y, yaw, None, options.world_frame)
+    columns: dict[str, pa.Array] = {
+        "traj_id": pa.array([traj_id] * n, pa.string()),
+        "step": pa.array(np.arange(n, dtype=np.int32)),
+        "timestamp": pa.array(np.array([f.stamp for f in frames], np.int64) / NS, pa.float64()),
+        "image": pa.array([f.jpeg for f in frames], pa.binary()),
+        "lat": pa.array(lat),
+        "lon": pa.array(lon),
+        "x": pa.array(x),
+        "y": pa.array(y),
+        "yaw": pa.array(yaw),
+        "linear_velocity": pa.array(cmd[:, 0].astype(np.float32)),
+        "angular_velocity": pa.array(cmd[:, 1].astype(np.float32)),
+        "collision": pa.array(np.zeros(n, bool)),
+        "heading": pa.array(fit.heading.astype(np.float64)),
+        "heading_source": pa.array([fit.source] * n, pa.string()),
+        "world_fit_residual": pa.array(np.full(n, fit.residual_m, np.float32)),
+        "gps_altitude": pa.array(gps[:, 2]),
+        "gps_is_fixed": pa.array(gps[:, 3] == 1.0),
+        "odom_linear_velocity": pa.array(odom[:, 3].astype(np.float32)),
+        "odom_angular_velocity": pa.array(odom[:, 4].astype(np.float32)),
+        "imu_angular_velocity": _fixed_list(imu[:, :3], 3),
+        "imu_linear_acceleration": _fixed_list(imu[:, 3:], 3),
+        "log_time": pa.array(np.array([f.log_ns for f in frames], np.int64) / NS, pa.float64()),
+        "source_file": pa.array([source] * n, pa.string()),
+    }
+    summary = {
+        "source": fit.source,
+        "residual_m": None if np.isnan(fit.residual_m) else round(fit.residual_m, 3),
+        "spread_m": round(fit.spread_m, 3),
+        "rotation": None if np.isnan(fit.rotation) else round(fit.rotation, 5),
+    }
+    return pa.table(columns), summary
+
+
+Sink = Callable[[pa.Table, dict[str, Any]], None]
+
+
+def convert_one(
+    path: Path, options: BagOptions, sink: Sink, progress: bool = False, position: int | None = None
+) -> BagReport:
+    """Read one bag and hand each finished trajectory to ``sink`` in order."""
+    report = BagReport(source=str(path))
+    stem = bag_stem(path)
+    with open_container(path) as container:
+        report.container = container.kind
+        topics = container.topics
+        choice = choose_topics(topics, options.topics, options.profile, path)
+        report.topics = {r: getattr(choice, r) for r in ("image", "odom", "gps", "cmd", "imu")}
+        for role in ("image", "odom"):
+            t = getattr(choice, role)
+            if topics[t].count == 0:
+                raise BagError(f"topic {t} has no messages", path=path, field=f"--{role}-topic")
+        total = sum(max(0, topics[t].count) for t in choice.topics())
+        bar = tqdm(total=total or None, unit="msg", desc=stem, disable=not progress, position=position, leave=False)
+        stats = report.sync
+        cfg = options.sync
+        candidates = _frame_stream(container, choice, options, stats, bar.update)
+        selected = select_frames(split_on_gaps(candidates, cfg.max_gap_s, stats), cfg, stats)
+        pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats)
+        for frames in pipeline:
+            traj_id = f"{stem}_s{report.trajectories:04d}"
+            table, summary = segment_table(frames, traj_id, path.name, options)
+            sink(table, summary)
+            report.trajectories += 1
+            report.frames += len(frames)
+        bar.close()
+        report.fallback_used = container.fallback_used
+        for t in choice.topics():
+            promised, got = topics[t].count, container.counts.get(t, 0)
+            if promised > 0 and got == 0:
+                raise BagError(
+                    f"the metadata promises {promised} messages on {t}, reading yields 0",
+                    path=path,
+                    field=t,
+                    hint="the storage files are incomplete; re-copy the bag",
+                )
+            if promised >= 0 and got != promised:
+                report.count_mismatch[t] = [promised, got]
+    if report.frames == 0:
+        raise BagError(
+            f"no frames: {stats.images} images, {stats.dropped_no_odom} without odometry within --tolerance",
+            path=path,
+            hint="check --odom-topic, raise --tolerance, or pass --clock log if the stamps are off",
+        )
+    return report
+
+
+# ------------------------------------------------------------------------------------ many bags
+
+
+def _spool_worker(path: Path, options: BagOptions, spool: Path) -> tuple[list[tuple[str, dict[str, Any]]], Any]:
+    """Worker process: convert one bag, spooling each trajectory to an Arrow IPC file."""
+    files: list[tuple[str, dict[str, Any]]] = []
+
+    def sink(table: pa.Table, summary: dict[str, Any]) -> None:
+        target = spool / f"{bag_stem(path)}-{len(files):05d}.arrow"
+        with pa.OSFile(str(target), "wb") as f, pa.ipc.new_file(f, table.schema) as w:
+            w.write_table(table)
+        files.append((str(target), summary))
+
+    try:
+        return files, convert_one(path, options, sink)
+    except RevindError as err:
+        return files, err
+    except Exception as err:  # noqa: BLE001 - reported as one line, never a traceback
+        return files, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=path)
+
+
+def convert_bags(
+    sources: Iterable[str | Path],
+    output: str | Path,
+    options: BagOptions = BagOptions(),
+    *,
+    workers: int | None = 1,
+    on_error: str = "fail",
+    overwrite: bool = False,
+    progress: bool = True,
+    name: str | None = None,
+) -> BagConversionReport:
+    """Convert bags (files or folders of them) into a new dataset at ``output``; atomic."""
+    options.validate()
+    output = Path(output)
+    if output.exists() and not overwrite:
+        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+    paths = find_sources(sources)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(paths)))
+    skipped: list[tuple[str, str]] = []
+    reports: list[BagReport] = []
+    converter = {
+        "kind": "bag",
+        "clock": options.clock,
+        "profile": options.profile,
+        "sync": asdict(options.sync),
+        "jpeg_quality": options.jpeg_quality,
+        "order": "sources sorted by name",
+    }
+    with DatasetWriter(
+        output, name=name or output.name, sources=[str(p) for p in paths], converter=converter, overwrite=overwrite
+    ) as writer:
+        bar = tqdm(total=len(paths), unit="bag", desc="convert bag", disable=not progress or len(paths) == 1)
+        for path, result in _results(
+            paths, options, workers, writer, output, progress and len(paths) == 1, on_error
+        ):
+            bar.update(1)
+            if isinstance(result, RevindError):
+                if on_error == "skip":
+                    skipped.append((str(path), result.one_line()))
+                    continue
+                raise result
+            reports.append(result)
+        bar.close()
+        if not reports:
+            raise BagError("no bag could be converted", path=str(output), hint="see the skipped bags")
+        writer.converter["bags"] = [r.to_json() for r in reports]
+    return BagConversionReport(
+        output=output,
+        frames=sum(r.frames for r in reports),
+        trajectories=sum(r.trajectories for r in reports),
+        skipped=skipped,
+        bags=reports,
+    )
+
+
+def _results(
+    paths: Sequence[Path],
+    options: BagOptions,
+    workers: int,
+    writer: DatasetWriter,
+    output: Path,
+    progress: bool,
+    on_error: str,
+) -> Iterator[tuple[Path, BagReport | RevindError]]:
+    if workers <= 1 and on_error == "fail":
+        # Any error aborts the whole dataset, so trajectories can go straight to the writer.
+        for p in paths:
+            try:
+                yield p, convert_one(p, options, writer.add_trajectory, progress)
+            except RevindError as err:
+                yield p, err
+        return
+    # Spooled: a bag that fails half-way (on_error=skip) leaves nothing in the dataset. Same filesystem as
+    # the output, named like an atomic-write sibling so that a killed run's spool is swept by the next one.
+    spool = Path(tempfile.mkdtemp(prefix=f".{output.name}{TMP_MARK}{os.getpid()}-spool", dir=output.parent))
+    try:
+        if workers <= 1:
+            outcomes: Iterator[Any] = (_spool_worker(p, options, spool) for p in paths)
+            yield from _drain(paths, outcomes, writer)
+        else:
+            with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = [pool.submit(_spool_worker, p, options, spool) for p in paths]
+                yield from _drain(paths, (f.result() for f in futures), writer)
+    finally:
+        shutil.rmtree(spool, ignore_errors=True)
+
+
+def _drain(
+    paths: Sequence[Path], outcomes: Iterable[tuple[list[tuple[str, dict[str, Any]]], Any]], writer: DatasetWriter
+) -> Iterator[tuple[Path, BagReport | RevindError]]:
+    """Write each bag's spooled trajectories in source order (or discard them when the bag failed)."""
+    for p, (files, result) in zip(paths, outcomes, strict=True):
+        for file, summary in files:
+            if not isinstance(result, RevindError):
+                with pa.memory_map(file) as src:
+                    table = pa.ipc.open_file(src).read_all()
+                writer.add_trajectory(table, summary)
+                del table
+            os.unlink(file)
+        yield p, result

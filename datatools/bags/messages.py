@@ -1,0 +1,152 @@
+"""ROS messages (rosbags message objects, ROS1 and ROS2 alike) -> numbers and JPEG bytes.
+
+Images stay lazy (:class:`ImagePayload`) until a frame is selected, so raw ``sensor_msgs/Image`` frames that
+the rate or spacing rule skips are never encoded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from datatools import images
+from datatools.bags.errors import BagError
+
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+RAW_IMAGE = "sensor_msgs/msg/Image"
+NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TWIST = "geometry_msgs/msg/Twist"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+IMU = "sensor_msgs/msg/Imu"
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# encoding -> (channels, OpenCV conversion to BGR or None)
+RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
+    "bgr8": (3, None),
+    "8UC3": (3, None),
+    "rgb8": (3, cv2.COLOR_RGB2BGR),
+    "bgra8": (4, cv2.COLOR_BGRA2BGR),
+    "rgba8": (4, cv2.COLOR_RGBA2BGR),
+    "mono8": (1, None),
+    "8UC1": (1, None),
+}
+
+
+def stamp_ns(msg: Any) -> int | None:
+    """Header stamp in integer nanoseconds, or None when the message has no header."""
+    header = getattr(msg, "header", None)
+    if header is None:
+        return None
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+@dataclass(frozen=True)
+class ImagePayload:
+    """One image as recorded; :meth:`jpeg` gives the bytes that go into the dataset."""
+
+    kind: str
+    """'jpeg' (passes through byte-exact), 'png' (re-encoded) or 'raw' (sensor_msgs/Image)."""
+    data: bytes | np.ndarray
+    encoding: str = ""
+    width: int = 0
+    height: int = 0
+    step: int = 0
+
+    @property
+    def nbytes(self) -> int:
+        return len(self.data) if isinstance(self.data, bytes) else int(self.data.nbytes)
+
+    def jpeg(self, quality: int) -> bytes:
+        if self.kind == "jpeg":
+            return self.data  # type: ignore[return-value]
+        if self.kind == "png":
+            img = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+            if img is None:
+                raise BagError("a PNG CompressedImage does not decode", field="image", hint="the bag is corrupt")
+            return images.encode_jpeg(img, quality)
+        return images.encode_jpeg(raw_to_bgr(self), quality)
+
+
+def raw_to_bgr(p: ImagePayload) -> np.ndarray:
+    """A ``sensor_msgs/Image`` payload as an OpenCV image (BGR, or 2-D for mono)."""
+    channels, conversion = RAW_ENCODINGS[p.encoding]
+    row_bytes = p.width * channels
+    buf = np.asarray(p.data, dtype=np.uint8)
+    if p.step < row_bytes or buf.size < p.step * p.height:
+        raise BagError(
+            f"raw image of {buf.size} bytes is too small for {p.width}x{p.height} {p.encoding} (step {p.step})",
+            field="image",
+            hint="the bag is corrupt",
+        )
+    rows = buf[: p.step * p.height].reshape(p.height, p.step)[:, :row_bytes]
+    img = rows.reshape(p.height, p.width, channels) if channels > 1 else rows
+    if conversion is not None:
+        img = cv2.cvtColor(img, conversion)
+    return np.ascontiguousarray(img)
+
+
+def image_payload(msg: Any, msgtype: str) -> ImagePayload:
+    if msgtype == COMPRESSED_IMAGE:
+        data = bytes(msg.data)
+        if images.is_jpeg(data):
+            return ImagePayload("jpeg", data)
+        if data.startswith(PNG_MAGIC):
+            return ImagePayload("png", data)
+        raise BagError(
+            f"CompressedImage format {msg.format!r} is neither JPEG nor PNG",
+            field="image",
+            hint="choose another --image-topic",
+        )
+    if msgtype == RAW_IMAGE:
+        if msg.encoding not in RAW_ENCODINGS:
+            raise BagError(
+                f"raw image encoding {msg.encoding!r} is not supported (rgb8, bgr8, rgba8, bgra8, mono8)",
+                field="image",
+                hint="choose another --image-topic",
+            )
+        return ImagePayload(
+            "raw", np.array(msg.data, dtype=np.uint8), msg.encoding, int(msg.width), int(msg.height), int(msg.step)
+        )
+    raise BagError(f"{msgtype} is not an image type", field="image")
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Rotation about z (radians) of a unit quaternion."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+ODOM_FIELDS = ("x", "y", "yaw", "linear_velocity", "angular_velocity")
+GPS_FIELDS = ("lat", "lon", "altitude", "fixed")
+CMD_FIELDS = ("linear", "angular")
+IMU_FIELDS = ("gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z")
+
+
+def odometry_values(msg: Any) -> tuple[float, ...]:
+    p = msg.pose.pose.position
+    q = msg.pose.pose.orientation
+    t = msg.twist.twist
+    return (float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w), float(t.linear.x), float(t.angular.z))
+
+
+def gps_values(msg: Any) -> tuple[float, ...]:
+    """NavSatFix: status < 0 (no fix) gives NaN latitude and longitude."""
+    fixed = int(msg.status.status) >= 0
+    lat = float(msg.latitude) if fixed else math.nan
+    lon = float(msg.longitude) if fixed else math.nan
+    return (lat, lon, float(msg.altitude) if fixed else math.nan, 1.0 if fixed else 0.0)
+
+
+def cmd_values(msg: Any, msgtype: str) -> tuple[float, ...]:
+    twist = msg.twist if msgtype == TWIST_STAMPED else msg
+    return (float(twist.linear.x), float(twist.angular.z))
+
+
+def imu_values(msg: Any) -> tuple[float, ...]:
+    g = msg.angular_velocity
+    a = msg.linear_acceleration
+    return (float(g.x), float(g.y), float(g.z), float(a.x), float(a.y), float(a.z))
