@@ -1,0 +1,317 @@
+"""The planning service: a FastAPI app over graphs loaded at start-up, run by uvicorn.
+
+``GET /health``, ``GET /graphs``, ``GET /graphs/{name}``, ``POST /plan``. Graphs come only from the
+directories named at start-up; nothing in a request reaches the filesystem. Errors are JSON
+``{"detail": ...}``: 404 unknown graph or reward, 413 body over the size limit, 422 malformed or
+unanswerable query. Plan handlers are synchronous and run in the server's thread pool, so requests are
+served concurrently; uvicorn finishes in-flight requests on SIGINT/SIGTERM before it exits.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import contextlib
+import logging
+import socket
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from datatools.errors import RevindError
+from datatools.images import is_jpeg
+from planner.graph.errors import GraphError, NoRouteError, QueryError
+from planner.graph.search import Planner, SearchConfig, load_model_for
+from planner.graph.storage import load_graph
+
+log = logging.getLogger("revind.serve")
+
+
+@dataclass
+class ServiceConfig:
+    max_body_bytes: int = 2 * 1024 * 1024
+    """Requests with a larger body are refused with 413 (a 640x480 JPEG in base64 is ~100 KiB)."""
+    load_runs: bool = True
+    """Load each graph's trained run, so starts with an image join by V; otherwise GPS-only."""
+    max_join_m: float = 50.0
+    torch_threads: int = 1
+    """Torch intra-op threads for image requests (requests run in parallel threads instead)."""
+
+
+# ------------------------------------------------------------------------------------------ schemas
+
+Latitude = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False, description="degrees")]
+Longitude = Annotated[float, Field(ge=-180.0, le=180.0, allow_inf_nan=False, description="degrees")]
+
+
+class StartQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    lat: Latitude
+    lon: Longitude
+    heading: Annotated[float | None, Field(allow_inf_nan=False, description="ENU radians, CCW from east")] = None
+    image: Annotated[str | None, Field(description="base64 JPEG of the start camera; needs heading")] = None
+
+
+class GoalQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    lat: Latitude
+    lon: Longitude
+
+
+class PlanRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    graph: Annotated[str, Field(max_length=200)]
+    reward: Annotated[str | None, Field(max_length=200, description="default: the graph's first reward")] = None
+    start: StartQuery
+    goal: GoalQuery
+
+
+class WaypointOut(BaseModel):
+    node: int
+    lat: float
+    lon: float
+    east: float
+    north: float
+    x: float
+    y: float
+
+
+class JoinOut(BaseModel):
+    method: str
+    node: int
+    distance_m: float
+    edges: int
+    note: str
+
+
+class PlanResponse(BaseModel):
+    graph: str
+    reward: str
+    node_path: list[int]
+    waypoints: list[WaypointOut]
+    edge_costs: list[float]
+    edge_kinds: list[str]
+    total_cost: float
+    predicted_utility: float
+    edge_cost_mode: str
+    start: JoinOut
+    goal: JoinOut
+    origin: list[float]
+    length_m: float
+
+
+class ErrorOut(BaseModel):
+    detail: Any
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut, "description": "unknown graph or reward"},
+    413: {"model": ErrorOut, "description": "request body over the size limit"},
+    422: {"model": ErrorOut, "description": "malformed or unanswerable query"},
+}
+
+
+# ------------------------------------------------------------------------------------ size limit
+
+
+class BodySizeLimit:
+    """ASGI middleware: 413 for a body over ``limit`` bytes (declared length or counted while streaming)."""
+
+    def __init__(self, app: Any, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for key, value in scope.get("headers", []):
+            if key == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = self.limit + 1
+                if declared > self.limit:
+                    await self._refuse(send)
+                    return
+        seen = 0
+
+        async def counting_receive() -> dict:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    # FastAPI passes an HTTPException raised while reading the body through as the response.
+                    raise HTTPException(413, detail=f"request body over {self.limit} bytes")
+            return message
+
+        await self.app(scope, counting_receive, send)
+
+    async def _refuse(self, send: Any) -> None:
+        response = JSONResponse({"detail": f"request body over {self.limit} bytes"}, status_code=413)
+        await response({"type": "http"}, _no_receive, send)
+
+
+async def _no_receive() -> dict:
+    return {"type": "http.disconnect"}
+
+
+# ------------------------------------------------------------------------------------------- the app
+
+
+def load_planners(dirs: Sequence[str | Path], config: ServiceConfig) -> dict[str, Planner]:
+    """One planner per graph directory (names must be unique); runs shared between graphs."""
+    planners: dict[str, Planner] = {}
+    runs: dict[str, Any] = {}
+    for d in dirs:
+        graph = load_graph(d)
+        if graph.name in planners:
+            raise GraphError(f"two graphs named {graph.name!r}", path=d, hint="rename one graph directory")
+        model = None
+        if config.load_runs:
+            key = str(graph.meta.get("run", {}).get("path"))
+            if key not in runs:
+                try:
+                    runs[key] = load_model_for(graph)
+                except RevindError as err:
+                    log.warning("graph %s: serving GPS-only plans: %s", graph.name, err.one_line())
+                    runs[key] = None
+            model = runs[key]
+        planners[graph.name] = Planner(graph, model, SearchConfig(max_join_m=config.max_join_m))
+    return planners
+
+
+def create_app(planners: dict[str, Planner], config: ServiceConfig | None = None) -> FastAPI:
+    config = config or ServiceConfig()
+    app = FastAPI(
+        title="ReViND planning service",
+        version="1",
+        description="Routes over topological graphs built from value functions (ReViND, Alg. 3).",
+    )
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_: Request, err: RequestValidationError) -> JSONResponse:
+        # The default handler echoes the input back, and a NaN in it cannot be rendered as JSON.
+        detail = [
+            {"loc": [str(p) for p in e.get("loc", ())], "msg": e.get("msg"), "type": e.get("type")}
+            for e in err.errors()
+        ]
+        return JSONResponse({"detail": detail}, status_code=422)
+
+    @app.exception_handler(QueryError)
+    async def _query_error(_: Request, err: QueryError) -> JSONResponse:
+        return JSONResponse({"detail": err.one_line()}, status_code=422)
+
+    @app.exception_handler(RevindError)
+    async def _revind_error(_: Request, err: RevindError) -> JSONResponse:
+        return JSONResponse({"detail": err.one_line()}, status_code=422)
+
+    @app.get("/health")
+    def health() -> dict[str, Any]:
+        return {"status": "ok", "graphs": len(planners)}
+
+    @app.get("/graphs")
+    def graphs() -> list[dict[str, Any]]:
+        return [_graph_summary(p) for p in planners.values()]
+
+    @app.get("/graphs/{name}", responses={404: ERRORS[404]})
+    def graph(name: str) -> Any:
+        if name not in planners:
+            return _not_found(f"no graph named {name!r}")
+        return _graph_summary(planners[name])
+
+    @app.post("/plan", response_model=PlanResponse, responses=ERRORS)
+    def plan(request: PlanRequest) -> Any:
+        planner = planners.get(request.graph)
+        if planner is None:
+            return _not_found(f"no graph named {request.graph!r}")
+        if request.reward is not None and request.reward not in planner.graph.graphs:
+            return _not_found(f"graph {request.graph!r} has no reward {request.reward!r}")
+        image = None
+        if request.start.image is not None:
+            try:
+                image = base64.b64decode(request.start.image, validate=True)
+            except (binascii.Error, ValueError) as err:
+                raise QueryError(f"image is not valid base64 ({err})", field="start.image") from err
+            if not is_jpeg(image):
+                raise QueryError("image is not a JPEG", field="start.image")
+        try:
+            result = planner.plan(
+                (request.start.lat, request.start.lon),
+                (request.goal.lat, request.goal.lon),
+                reward=request.reward,
+                heading=request.start.heading,
+                image=image,
+            )
+        except NoRouteError as err:
+            return JSONResponse({"detail": err.one_line()}, status_code=422)
+        return result.to_json()
+
+    app.add_middleware(BodySizeLimit, limit=config.max_body_bytes)
+    _set_torch_threads(config.torch_threads)
+    return app
+
+
+def _graph_summary(planner: Planner) -> dict[str, Any]:
+    return {**planner.graph.summary(), "images": planner.model is not None}
+
+
+def _not_found(detail: str) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=404)
+
+
+def _set_torch_threads(n: int) -> None:
+    with contextlib.suppress(ImportError):
+        import torch
+
+        torch.set_num_threads(max(1, n))
+
+
+# ------------------------------------------------------------------------------------------- running
+
+
+def run_server(
+    dirs: Sequence[str | Path], *, host: str = "127.0.0.1", port: int = 8000, config: ServiceConfig | None = None
+) -> None:
+    """Serve the graphs in ``dirs`` until SIGINT/SIGTERM (in-flight requests finish first)."""
+    import uvicorn
+
+    config = config or ServiceConfig()
+    app = create_app(load_planners(dirs, config), config)
+    uvicorn.run(app, host=host, port=port, workers=1, log_level="info", timeout_graceful_shutdown=10)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def serve_in_thread(app: Any, host: str = "127.0.0.1", port: int | None = None) -> Iterator[str]:
+    """Run ``app`` with uvicorn in a background thread; yields the base URL; stops it gracefully."""
+    import uvicorn
+
+    port = port or free_port(host)
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, name="revind-serve", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("the server did not start")
+        time.sleep(0.02)
+    try:
+        yield f"http://{host}:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)

@@ -1,0 +1,175 @@
+"""The planning service against the real server (uvicorn in a thread, loopback, a free port), over HTTP."""
+
+from __future__ import annotations
+
+import base64
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import pytest
+
+from datatools.geo import en_to_latlon
+from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.search import Planner
+from planner.graph.service import ServiceConfig, create_app, serve_in_thread
+from planner.graph.storage import load_graph, write_graph
+from tests.planner.graph.conftest import GREY_RGB, ORIGIN, ClosedFormRun, jpeg, two_route_tables, write_dataset
+
+LIMIT = 256 * 1024
+
+
+def _ll(east: float, north: float) -> dict:
+    lat, lon = en_to_latlon(east, north, ORIGIN)
+    return {"lat": float(lat), "lon": float(lon)}
+
+
+@pytest.fixture(scope="module")
+def planners(tmp_path_factory) -> dict[str, Planner]:
+    root = tmp_path_factory.mktemp("service")
+    ds = write_dataset(root / "ds", two_route_tables())
+    run = ClosedFormRun()
+    out = root / "campus"
+    result = build_from_dataset(ds, run, None, GraphConfig())
+    write_graph(result, out, origin=ds.origin, run_info={"fingerprint": run.fingerprint}, dataset_info={})
+    return {"campus": Planner(load_graph(out), run)}
+
+
+@pytest.fixture(scope="module")
+def server(planners) -> str:
+    with serve_in_thread(create_app(planners, ServiceConfig(max_body_bytes=LIMIT))) as url:
+        yield url
+
+
+def _plan_body(**start) -> dict:
+    return {"graph": "campus", "start": {**_ll(0.5, 0.0), **start}, "goal": _ll(59.5, 0.0)}
+
+
+def test_health_and_graphs(server: str) -> None:
+    with httpx.Client(base_url=server) as c:
+        assert c.get("/health").json() == {"status": "ok", "graphs": 1}
+        graphs = c.get("/graphs").json()
+        assert [g["name"] for g in graphs] == ["campus"]
+        one = c.get("/graphs/campus").json()
+        assert one["rewards"] == ["grass", "distance"] and one["nodes"] > 0 and one["images"] is True
+        r = c.get("/graphs/nowhere")
+        assert r.status_code == 404 and "nowhere" in r.json()["detail"]
+
+
+def test_plans_over_http_match_the_in_process_answer(server: str, planners) -> None:
+    with httpx.Client(base_url=server) as c:
+        r = c.post("/plan", json=_plan_body())
+        assert r.status_code == 200, r.text
+        body = r.json()
+        local = planners["campus"].plan(
+            (body["waypoints"][0]["lat"], body["waypoints"][0]["lon"]), (_ll(59.5, 0)["lat"], _ll(59.5, 0)["lon"])
+        )
+        assert body["node_path"] == local.node_path
+        assert body["total_cost"] == pytest.approx(local.total_cost)
+        r = c.post("/plan", json={**_plan_body(), "reward": "distance"})
+        assert r.status_code == 200 and r.json()["reward"] == "distance"
+        image = base64.b64encode(jpeg(GREY_RGB)).decode()
+        r = c.post("/plan", json=_plan_body(heading=0.0, image=image))
+        assert r.status_code == 200, r.text
+        assert r.json()["start"]["method"] == "image" and r.json()["edge_kinds"][0] == "start"
+
+
+BAD_REQUESTS = [
+    ("malformed json", b'{"graph": "campus", "start": ', 422),
+    ("not an object", b"[1, 2, 3]", 422),
+    ("unknown graph", json.dumps({**_plan_body(), "graph": "elsewhere"}).encode(), 404),
+    ("unknown reward", json.dumps({**_plan_body(), "reward": "sunny"}).encode(), 404),
+    ("NaN latitude", json.dumps(_plan_body(lat=float("nan"))).encode(), 422),
+    ("infinite longitude", json.dumps(_plan_body(lon=float("inf"))).encode(), 422),
+    ("latitude out of range", json.dumps(_plan_body(lat=91.0)).encode(), 422),
+    ("longitude out of range", json.dumps(_plan_body(lon=-181.0)).encode(), 422),
+    ("far from the graph", json.dumps(_plan_body(lat=0.0, lon=0.0)).encode(), 422),
+    ("bad base64", json.dumps(_plan_body(heading=0.0, image="%%% not base64")).encode(), 422),
+    (
+        "base64 of a non-JPEG",
+        json.dumps(_plan_body(heading=0.0, image=base64.b64encode(b"GIF89a").decode())).encode(),
+        422,
+    ),
+    ("image without heading", json.dumps(_plan_body(image=base64.b64encode(jpeg(GREY_RGB)).decode())).encode(), 422),
+    ("string coordinates", json.dumps({**_plan_body(), "goal": {"lat": "north", "lon": 1}}).encode(), 422),
+    ("unknown field", json.dumps({**_plan_body(), "path": "/etc/passwd"}).encode(), 422),
+    ("huge body", b'{"graph": "' + b"x" * (LIMIT + 10) + b'"}', 413),
+]
+
+
+@pytest.mark.parametrize(("name", "payload", "status"), BAD_REQUESTS, ids=[b[0] for b in BAD_REQUESTS])
+def test_bad_requests_are_4xx_json_and_the_server_keeps_serving(server: str, name, payload, status) -> None:
+    with httpx.Client(base_url=server) as c:
+        r = c.post("/plan", content=payload, headers={"content-type": "application/json"})
+        assert r.status_code == status, (name, r.text)
+        assert "detail" in r.json()
+        assert c.get("/health").status_code == 200
+
+
+def test_a_streamed_body_over_the_limit_is_413(server: str) -> None:
+    def chunks():
+        for _ in range(LIMIT // 4096 + 4):
+            yield b" " * 4096
+
+    with httpx.Client(base_url=server) as c:
+        r = c.post("/plan", content=chunks(), headers={"content-type": "application/json"})
+        assert r.status_code == 413
+        assert c.get("/health").status_code == 200
+
+
+def test_concurrent_requests(server: str) -> None:
+    def one(i: int) -> int:
+        with httpx.Client(base_url=server) as c:
+            return c.post("/plan", json={**_plan_body(), "reward": ["grass", "distance"][i % 2]}).status_code
+
+    with ThreadPoolExecutor(8) as pool:
+        codes = list(pool.map(one, range(40)))
+    assert codes == [200] * 40
+
+
+def test_graceful_shutdown_finishes_the_request_in_flight(planners) -> None:
+    class SlowPlanner:
+        def __init__(self, inner: Planner) -> None:
+            self.inner, self.graph, self.model = inner, inner.graph, inner.model
+
+        def plan(self, *args, **kwargs):
+            time.sleep(0.6)
+            return self.inner.plan(*args, **kwargs)
+
+    app = create_app({"campus": SlowPlanner(planners["campus"])})
+    result: dict = {}
+    with serve_in_thread(app) as url:
+
+        def call() -> None:
+            result["status"] = httpx.post(url + "/plan", json=_plan_body(), timeout=10).status_code
+
+        t = threading.Thread(target=call)
+        t.start()
+        time.sleep(0.2)  # the request is in flight when the server is told to stop
+    t.join(10)
+    assert result.get("status") == 200
+    with pytest.raises(httpx.TransportError):
+        httpx.get(url + "/health", timeout=2)
+
+
+def test_openapi_fuzzing_finds_no_server_error(server: str) -> None:
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    schema = schemathesis.openapi.from_url(server + "/openapi.json")
+    ops = [op.ok() for op in schema.get_all_operations()]
+    assert {op.path for op in ops} == {"/health", "/graphs", "/graphs/{name}", "/plan"}
+    errors: list[str] = []
+    for op in ops:
+
+        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @given(case=op.as_strategy())
+        def fuzz(case) -> None:
+            response = case.call(base_url=server)
+            if response.status_code >= 500:
+                errors.append(f"{case.method} {case.path} -> {response.status_code}: {response.text[:200]}")
+
+        fuzz()
+    assert not errors, errors[:5]
