@@ -1,0 +1,109 @@
+"""Learned classifier: trains on labelled frames only, trajectory split, writes value + confidence; suggest."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from datatools.dataset import Dataset
+from labelers.classifier import ClassifierConfig, binary_metrics, run_classifier, split_trajectories
+from labelers.errors import ClassifierError, LabelSetError
+from labelers.label_studio import export_tasks, suggest
+from tests.labelers.helpers import grass_pattern_dataset
+
+FAST = ClassifierConfig(epochs=6, batch_size=32, threads=2, min_labelled=10)
+
+
+def write_labels(ds: Dataset, name: str, values: np.ndarray) -> None:
+    w = ds.column_set_writer("labels", name, {"labeler": "test", "values": np.nan_to_num(values, nan=-1).tolist()})
+    offsets = ds.shard_offsets()
+    for i in range(ds.num_shards):
+        w.write_shard(i, pa.table({"value": pa.array(values[offsets[i] : offsets[i + 1]], pa.float32())}))
+    w.commit({"labeler": "test"})
+
+
+@pytest.fixture(scope="module")
+def labelled(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, np.ndarray]:
+    ds, truth = grass_pattern_dataset(tmp_path_factory.mktemp("c") / "ds", num_traj=8, steps=42, size=(64, 48))
+    truth_arr = np.array([truth[k] for k in sorted(truth)], np.float32)
+    partial = np.full(len(truth_arr), np.nan, np.float32)
+    partial[::3] = truth_arr[::3]  # a person labelled every third frame
+    write_labels(ds, "side", partial)
+    return ds, truth_arr
+
+
+def test_trains_on_labelled_frames_and_labels_every_frame(labelled: tuple[Dataset, np.ndarray]) -> None:
+    ds, truth = labelled
+    res = run_classifier(ds, "side_cnn", "side", FAST, workers=1, progress=False)
+    t = ds.read_column_set("labels", "side_cnn")
+    p = t.column("value").to_numpy()
+    c = t.column("confidence").to_numpy()
+    assert np.isfinite(p).all() and np.all((p >= 0) & (p <= 1))
+    np.testing.assert_allclose(c, np.maximum(p, 1 - p))
+    meta = ds.column_set_meta("labels", "side_cnn")
+    assert meta["labeler"] == "classifier" and meta["train_on"] == "side"
+    assert meta["labelled_frames"] == len(range(0, len(truth), 3))
+    held = meta["heldout"]
+    assert len(meta["heldout_trajectories"]) == 2 and meta["train_trajectories"] == 6
+    assert held["frames"] + meta["train_frames"] == meta["labelled_frames"]
+    assert held["accuracy"] >= 0.9 and held["f1"] is not None
+    assert binary_metrics(truth, p)["balanced_accuracy"] >= 0.9  # the patterns are easy: it must learn them
+    assert res.meta["params"]["config"]["epochs"] == 6
+    assert run_classifier(ds, "side_cnn", "side", FAST, workers=1, progress=False).skipped
+    # Suggest: unlabelled frames only, most uncertain first, spread within trajectories.
+    picks = suggest(ds, "side_cnn", 10, min_gap=4)
+    assert len(picks) == 10
+    rows = [s.row for s in picks]
+    assert all(r % 3 != 0 for r in rows)
+    u = [s.uncertainty for s in picks]
+    assert u == sorted(u, reverse=True)
+    by_traj: dict[str, list[int]] = {}
+    for s in picks:
+        by_traj.setdefault(s.traj_id, []).append(s.step)
+    assert all(abs(a - b) >= 4 for steps in by_traj.values() for a in steps for b in steps if a != b)
+    out = export_tasks(
+        ds,
+        "side",
+        Path(ds.path).parent / "next",
+        np.array(rows),
+        predictions=dict(zip(rows, [s.probability for s in picks], strict=True)),
+    )
+    tasks = json.loads((out.path / "tasks.json").read_text())
+    assert tasks[0]["predictions"][0]["result"][0]["value"]["choices"][0] in ("yes", "no")
+
+
+def test_classifier_refuses_unusable_labels(labelled: tuple[Dataset, np.ndarray]) -> None:
+    ds, truth = labelled
+    few = np.full(len(truth), np.nan, np.float32)
+    few[:5] = 1
+    write_labels(ds, "few", few)
+    with pytest.raises(ClassifierError, match="5 labelled frames"):
+        run_classifier(ds, "x", "few", FAST, workers=1, progress=False)
+    one = np.full(len(truth), np.nan, np.float32)
+    one[:40] = 1
+    write_labels(ds, "one", one)
+    with pytest.raises(ClassifierError, match="one class"):
+        run_classifier(ds, "x", "one", FAST, workers=1, progress=False)
+    with pytest.raises(LabelSetError):
+        run_classifier(ds, "side", "side", FAST, workers=1, progress=False)
+    with pytest.raises(LabelSetError, match="not a classifier"):
+        suggest(ds, "side", 5)
+
+
+def test_trajectory_split_is_seeded_and_disjoint() -> None:
+    ids = [f"t{i}" for i in range(10)]
+    a, b = split_trajectories(ids * 3, 0.2, 0)
+    assert len(b) == 2 and not set(a) & set(b) and sorted(a + b) == ids
+    assert split_trajectories(ids, 0.2, 0) == (a, b)
+    assert split_trajectories(["only"], 0.2, 0) == (["only"], [])
+
+
+def test_binary_metrics() -> None:
+    m = binary_metrics(np.array([1, 1, 0, 0, 0, 0]), np.array([0.9, 0.2, 0.1, 0.1, 0.7, 0.3]))
+    assert m["accuracy"] == pytest.approx(4 / 6)
+    assert m["balanced_accuracy"] == pytest.approx((0.5 + 0.75) / 2)
+    assert m["f1"] == pytest.approx(2 * 1 / (2 * 1 + 1 + 1))
