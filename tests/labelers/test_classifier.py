@@ -65,13 +65,8 @@ def test_trains_on_labelled_frames_and_labels_every_frame(labelled: tuple[Datase
     for s in picks:
         by_traj.setdefault(s.traj_id, []).append(s.step)
     assert all(abs(a - b) >= 4 for steps in by_traj.values() for a in steps for b in steps if a != b)
-    out = export_tasks(
-        ds,
-        "side",
-        Path(ds.path).parent / "next",
-        np.array(rows),
-        predictions=dict(zip(rows, [s.probability for s in picks], strict=True)),
-    )
+    predictions = {s.row: s.probability for s in picks}
+    out = export_tasks(ds, "side", Path(ds.path).parent / "next", np.array(rows), predictions=predictions)
     tasks = json.loads((out.path / "tasks.json").read_text())
     assert tasks[0]["predictions"][0]["result"][0]["value"]["choices"][0] in ("yes", "no")
 
