@@ -18,7 +18,7 @@ def add_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentPars
         help="ROS1 .bag, ROS2 bag folders, .db3, .mcap",
         description="Convert ROS1/ROS2 bags and MCAP files into a dataset (one trajectory per bag segment).",
     )
-    p.add_argument("sources", nargs="+", metavar="SRC", help=".bag/.db3/.mcap files, rosbag2 folders, or folders of them")
+    p.add_argument("sources", nargs="+", metavar="SRC", help=".bag/.db3/.mcap files, rosbag2 folders, folders of them")
     p.add_argument("-o", "--output", required=True, metavar="DATASET")
     p.add_argument("--profile", choices=sorted(PROFILES), default="generic", help="topic names of a known dataset")
     for role in ROLES:
@@ -63,7 +63,9 @@ def _convert_bag(args: argparse.Namespace) -> int:
         min_frames=args.min_segment_frames,
     )
     topics = {r: getattr(args, f"{r}_topic") for r in ROLES if getattr(args, f"{r}_topic") is not None}
-    options = BagOptions(sync=sync, clock=args.clock, topics=topics, profile=args.profile, jpeg_quality=args.jpeg_quality)
+    options = BagOptions(
+        sync=sync, clock=args.clock, topics=topics, profile=args.profile, jpeg_quality=args.jpeg_quality
+    )
     report = convert_bags(
         args.sources,
         args.output,

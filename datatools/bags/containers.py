@@ -47,11 +47,11 @@ def normalise_msgtype(name: str) -> str:
 
 def _unreadable(path: Path, err: BaseException, what: str = "cannot be opened") -> BagError:
     detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-    return BagError(
-        f"{what} ({type(err).__name__}: {detail})",
-        path=path,
-        hint="the file is truncated or corrupt; re-copy it, or reindex it (`rosbag reindex`, `mcap recover`)",
-    )
+    repair = {".bag": "`rosbag reindex`", ".mcap": "`mcap recover`"}.get(path.suffix.lower())
+    for storage in path.glob("*.mcap") if path.is_dir() else ():
+        repair = f"`mcap recover` on {storage.name}"
+    hint = "the file is truncated or corrupt; re-copy it" + (f" or repair it with {repair}" if repair else "")
+    return BagError(f"{what} ({type(err).__name__}: {detail})", path=path, hint=hint)
 
 
 class Container(ABC):
