@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 from datatools import cli as datatools_cli
 from datatools.errors import RevindError
+from labelers import cli as labelers_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,9 +24,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     datatools_cli.add_commands(sub)
     # -- labelers and planner commands register here (one line each: module.add_commands(sub))
+    labelers_cli.add_commands(sub)
     from planner import demo
+    from planner.graph import cli as graph_cli
 
     demo.add_commands(sub)
+    graph_cli.add_commands(sub)
+    __import__("planner.viz", fromlist=["add_commands"]).add_commands(sub)
     return parser
 
 

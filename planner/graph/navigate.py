@@ -1,0 +1,384 @@
+"""Closed-loop navigation (Alg. 2): localize, plan, drive the policy towards the first subgoal, replan.
+
+Each cycle the robot joins the graph from its GPS position, heading and camera image (UpdateGraph, by V),
+plans with Dijkstra, then for ``horizon_steps`` steps runs the IQL policy towards the first subgoal of the
+route (switching to the next node whenever it is within ``subgoal_reached_m``). The policy's action, the
+next 5 waypoints (x, y) in the robot frame, becomes velocity commands through :class:`WaypointTracker`
+(pure pursuit on a look-ahead point). Success: within ``goal_radius_m`` of the goal, with no collision,
+before the step limit.
+
+:class:`SynthEnv` is the synthetic world's closed loop (``datatools.synth``: world rasters, camera,
+unicycle); anything with ``observe``/``step``/``true_xy``/``path_truth`` works.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from planner.geometry import relative_goal
+from planner.graph.errors import GraphError, QueryError
+from planner.graph.model import DISTANCE_GRAPH, ValueModel
+from planner.graph.search import Planner
+
+DISTANCE_BINS_M = ((0.0, 50.0), (50.0, 150.0), (150.0, 500.0))
+
+
+@dataclass
+class NavConfig:
+    """Parameters of the navigator and its waypoint tracker."""
+
+    horizon_steps: int = 4
+    """H: policy steps towards the current subgoal between two replans."""
+    subgoal_reached_m: float = 1.5
+    """Switch to the next node of the route when this close to the current one."""
+    goal_radius_m: float = 2.0
+    """Success radius around the goal."""
+    max_steps: int = 0
+    """Step limit; 0 = 3 x the straight-line distance at 0.28 m per step, plus 60."""
+    lookahead_m: float = 0.6
+    """The tracker steers to the first waypoint at least this far away (or the last one)."""
+    max_linear: float = 1.0
+    max_angular: float = 1.6
+    step_dt: float = 0.28
+    """Seconds per control step (the speed that covers a waypoint's distance in one step is capped)."""
+    stop_on_collision: bool = True
+
+
+class WaypointTracker:
+    """Turns the policy's 10 numbers (5 robot-frame waypoints) into (linear, angular) velocity."""
+
+    def __init__(self, config: NavConfig) -> None:
+        self.config = config
+
+    def command(self, action: np.ndarray) -> tuple[float, float]:
+        cfg = self.config
+        pts = np.asarray(action, dtype=np.float64).reshape(5, 2)
+        dist = np.hypot(pts[:, 0], pts[:, 1])
+        far = np.flatnonzero(dist >= cfg.lookahead_m)
+        x, y = pts[far[0]] if far.size else pts[-1]
+        reach = math.hypot(x, y)
+        if reach < 1e-3:
+            return 0.0, 0.0
+        bearing = math.atan2(y, x)
+        if abs(bearing) > math.pi / 2:  # behind: turn on the spot towards it
+            return 0.0, math.copysign(cfg.max_angular, bearing)
+        curvature = 2.0 * y / (reach * reach)  # pure pursuit arc through the look-ahead point
+        v = min(cfg.max_linear, float(dist[0]) / cfg.step_dt)  # the policy's first waypoint sets the pace
+        w = v * curvature
+        if abs(w) > cfg.max_angular:
+            v *= cfg.max_angular / abs(w)
+            w = math.copysign(cfg.max_angular, w)
+        return float(v), float(w)
+
+
+@dataclass
+class Observation:
+    lat: float
+    lon: float
+    heading: float
+    """World-frame heading, ENU radians."""
+    image: np.ndarray
+    """Camera image, BGR uint8."""
+    collided: bool = False
+
+
+class NavEnv(Protocol):
+    def observe(self) -> Observation: ...
+
+    def step(self, linear: float, angular: float) -> Observation: ...
+
+    def true_xy(self) -> np.ndarray: ...
+
+    def path_truth(self, path_xy: np.ndarray) -> dict[str, float]: ...
+
+
+@dataclass
+class EpisodeResult:
+    success: bool
+    reason: str
+    """``goal``, ``collision``, ``step limit``, ``lost`` (no plan from where the robot is)."""
+    steps: int
+    replans: int
+    collisions: int
+    path_length_m: float
+    straight_line_m: float
+    final_distance_m: float
+    grass_fraction: float
+    """True fraction of the driven path on grass (from the world's rasters)."""
+    sun_fraction: float
+    reward: str
+    seconds: float
+
+
+class Navigator:
+    """Alg. 2 on one graph under one reward."""
+
+    def __init__(self, planner: Planner, model: ValueModel, reward: str, config: NavConfig | None = None) -> None:
+        self.planner = planner
+        self.model = model
+        self.reward = reward
+        self.config = config or NavConfig()
+        self.tracker = WaypointTracker(self.config)
+        planner.graph.reward_graph(reward)  # fail early on an unknown reward
+
+    def _en(self, obs: Observation) -> tuple[float, float]:
+        e, n = self.planner.graph.to_en(obs.lat, obs.lon)
+        return float(e), float(n)
+
+    def act(self, obs: Observation, target_en: tuple[float, float]) -> tuple[float, float]:
+        e, n = self._en(obs)
+        feats = self.model.encode(self.model.preprocess_bgr([obs.image]))
+        goal = relative_goal(e, n, obs.heading, target_en[0], target_en[1])[None, :]
+        policy_reward = None if self.reward == DISTANCE_GRAPH else self.reward
+        action = np.asarray(self.model.policy(feats, goal, policy_reward))[0]
+        return self.tracker.command(action)
+
+    def run(self, env: NavEnv, goal_latlon: tuple[float, float]) -> EpisodeResult:
+        cfg = self.config
+        t0 = time.perf_counter()
+        g = self.planner.graph
+        goal_en = tuple(float(v) for v in g.to_en(*goal_latlon))
+        obs = env.observe()
+        e, n = self._en(obs)
+        straight = math.hypot(goal_en[0] - e, goal_en[1] - n)
+        limit = cfg.max_steps or int(3 * straight / 0.28) + 60
+        trail = [env.true_xy()]
+        steps = replans = collisions = 0
+        reason = "step limit"
+        while steps < limit:
+            e, n = self._en(obs)
+            if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m:
+                reason = "goal"
+                break
+            try:
+                plan = self.planner.plan(
+                    (obs.lat, obs.lon), goal_latlon, reward=self.reward, heading=obs.heading, image=obs.image
+                )
+            except QueryError:
+                reason = "lost"
+                break
+            replans += 1
+            targets = [(w.east, w.north) for w in plan.waypoints if w.node >= 0] + [goal_en]
+            k = 0
+            for _ in range(cfg.horizon_steps):
+                e, n = self._en(obs)
+                while k < len(targets) - 1 and math.hypot(targets[k][0] - e, targets[k][1] - n) < cfg.subgoal_reached_m:
+                    k += 1
+                v, w = self.act(obs, targets[k])
+                obs = env.step(v, w)
+                steps += 1
+                trail.append(env.true_xy())
+                if obs.collided:
+                    collisions += 1
+                    if cfg.stop_on_collision:
+                        break
+                e, n = self._en(obs)
+                if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m or steps >= limit:
+                    break
+            if obs.collided and cfg.stop_on_collision:
+                reason = "collision"
+                break
+        else:
+            e, n = self._en(obs)
+            if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m:
+                reason = "goal"
+        xy = np.asarray(trail)
+        truth = env.path_truth(xy)
+        e, n = self._en(obs)
+        return EpisodeResult(
+            success=reason == "goal" and collisions == 0,
+            reason=reason,
+            steps=steps,
+            replans=replans,
+            collisions=collisions,
+            path_length_m=float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0,
+            straight_line_m=straight,
+            final_distance_m=math.hypot(goal_en[0] - e, goal_en[1] - n),
+            grass_fraction=float(truth.get("grass", math.nan)),
+            sun_fraction=float(truth.get("sunny", math.nan)),
+            reward=self.reward,
+            seconds=time.perf_counter() - t0,
+        )
+
+
+# ------------------------------------------------------------------------------- the synthetic world
+
+
+class SynthEnv:
+    """The synthetic world's closed loop: true pose, rendered camera, unicycle with collisions, GPS."""
+
+    def __init__(
+        self,
+        world: Any,
+        start_pose: np.ndarray,
+        image_size: tuple[int, int] = (128, 96),
+        gps_sigma_m: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        from datatools.synth.camera import Camera
+        from datatools.synth.robot import RobotConfig
+
+        self.world = world
+        self.camera = Camera(image_size)
+        self.robot = RobotConfig()
+        self.pose = np.asarray(start_pose, dtype=np.float64).copy()
+        self.gps_sigma_m = gps_sigma_m
+        self.rng = np.random.default_rng(seed)
+        self._k = 0
+        self._collided = False
+
+    def observe(self) -> Observation:
+        xy = self.pose[:2] + (self.rng.normal(0, self.gps_sigma_m, 2) if self.gps_sigma_m > 0 else 0.0)
+        lat, lon = self.world.world_to_latlon(xy)
+        image = self.camera.render(self.world, self.pose)
+        return Observation(float(lat), float(lon), float(self.pose[2]), image, self._collided)
+
+    def step(self, linear: float, angular: float) -> Observation:
+        from datatools.synth.robot import unicycle_step
+
+        dt = self.robot.step_dt[self._k % len(self.robot.step_dt)]
+        self._k += 1
+        result = unicycle_step(self.world, self.pose, linear, angular, dt, self.robot)
+        self.pose = result.pose
+        self._collided = bool(result.collided or result.outside)
+        return self.observe()
+
+    def true_xy(self) -> np.ndarray:
+        return self.pose[:2].copy()
+
+    def path_truth(self, path_xy: np.ndarray) -> dict[str, float]:
+        from datatools.synth.oracle import path_stats
+
+        length, grass, sunny = path_stats(self.world, path_xy)
+        return {"length_m": length, "grass": grass, "sunny": sunny}
+
+
+def sample_pairs(
+    planner: Planner, count: int, rng: np.random.Generator, bins: tuple[tuple[float, float], ...] = DISTANCE_BINS_M
+) -> list[tuple[int, int]]:
+    """Start/goal node pairs, spread evenly over the distance bins (straight-line GPS distance)."""
+    g = planner.graph
+    pairs: list[tuple[int, int]] = []
+    per_bin = [count // len(bins) + (1 if i < count % len(bins) else 0) for i in range(len(bins))]
+    for (lo, hi), want in zip(bins, per_bin, strict=True):
+        tries = 0
+        found = 0
+        while found < want and tries < 200 * max(want, 1):
+            tries += 1
+            a, b = (int(v) for v in rng.integers(0, g.num_nodes, 2))
+            d = math.hypot(g.east[a] - g.east[b], g.north[a] - g.north[b])
+            if lo <= d < hi and a != b:
+                pairs.append((a, b))
+                found += 1
+    return pairs
+
+
+def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success rate per reward and distance bin."""
+    out: dict[str, Any] = {}
+    for r in sorted({x["reward"] for x in results}):
+        rows = [x for x in results if x["reward"] == r]
+        per_bin = {}
+        for lo, hi in DISTANCE_BINS_M:
+            sel = [x for x in rows if lo <= x["straight_line_m"] < hi]
+            per_bin[f"{lo:.0f}-{hi:.0f} m"] = {
+                "episodes": len(sel),
+                "success_rate": (sum(x["success"] for x in sel) / len(sel)) if sel else None,
+            }
+        out[r] = {
+            "episodes": len(rows),
+            "success_rate": sum(x["success"] for x in rows) / len(rows) if rows else None,
+            "bins": per_bin,
+            "mean_grass_fraction": float(np.nanmean([x["grass_fraction"] for x in rows])) if rows else None,
+            "mean_sun_fraction": float(np.nanmean([x["sun_fraction"] for x in rows])) if rows else None,
+        }
+    return out
+
+
+# ----------------------------------------------------------------------------------------- command
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("graph", metavar="GRAPH_DIR", help="graph of the held-out world (revind graph build)")
+    parser.add_argument("--world", required=True, metavar="WORLD", help="the held-out synthetic world (World.load)")
+    parser.add_argument("--reward", nargs="+", default=None, help="rewards to drive under (default: all)")
+    parser.add_argument("--pairs", type=int, default=12, help="start/goal pairs, spread over the distance bins")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--render-size", default="128x96", help="camera image size WxH (the run resizes it)")
+    parser.add_argument("--horizon", type=int, default=NavConfig.horizon_steps, help="H: steps between replans")
+    parser.add_argument("--goal-radius", type=float, default=NavConfig.goal_radius_m)
+    parser.add_argument("-o", "--output", required=True, metavar="RESULTS.jsonl", help="one JSON line per episode")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.set_defaults(func=navigate_command)
+
+
+def navigate_command(args: argparse.Namespace) -> int:
+    from datatools.atomic import atomic_write_bytes
+    from datatools.errors import OutputExistsError
+    from planner.graph.search import load_model_for
+    from planner.graph.storage import load_graph
+
+    out = Path(args.output)
+    if out.exists():
+        raise OutputExistsError("output exists", path=out, hint="choose another -o")
+    try:
+        w, h = (int(v) for v in args.render_size.lower().split("x"))
+    except ValueError as err:
+        raise GraphError(f"expected WxH, got {args.render_size!r}", field="--render-size") from err
+    graph = load_graph(args.graph)
+    model = load_model_for(graph)
+    world = load_world(args.world)
+    planner = Planner(graph, model)
+    rewards = args.reward or graph.rewards
+    rng = np.random.default_rng(args.seed)
+    pairs = sample_pairs(planner, args.pairs, rng)
+    config = NavConfig(horizon_steps=args.horizon, goal_radius_m=args.goal_radius)
+    lines: list[str] = []
+    results: list[dict[str, Any]] = []
+    from tqdm import tqdm
+
+    for reward in rewards:
+        nav = Navigator(planner, model, reward, config)
+        for a, b in tqdm(pairs, desc=f"navigate ({reward})", disable=not sys.stderr.isatty()):
+            start_xy = world.latlon_to_world(np.array([graph.lat[a], graph.lon[a]]))
+            env = SynthEnv(world, np.r_[start_xy, graph.heading[a]], (w, h), seed=args.seed)
+            res = nav.run(env, (float(graph.lat[b]), float(graph.lon[b])))
+            row = {"start_node": a, "goal_node": b, **asdict(res)}
+            results.append(row)
+            lines.append(json.dumps(row))
+    atomic_write_bytes(out, ("\n".join(lines) + "\n").encode())
+    summary = summarize(results)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for reward, s in summary.items():
+            bins = ", ".join(
+                f"{k}: {v['success_rate']:.2f} of {v['episodes']}" if v["episodes"] else f"{k}: -"
+                for k, v in s["bins"].items()
+            )
+            print(
+                f"{reward:<12} success {s['success_rate']:.2f} ({bins}); grass {s['mean_grass_fraction']:.2f}, "
+                f"sun {s['mean_sun_fraction']:.2f}"
+            )
+        print(f"wrote {out}")
+    return 0
+
+
+def load_world(path: str | Path) -> Any:
+    try:
+        from datatools.synth.world import World
+    except ImportError as err:
+        raise GraphError("the synthetic world package is not available", field="--world") from err
+    path = Path(path)
+    if not path.exists():
+        raise GraphError("no such world", path=path, field="--world")
+    return World.load(path)
