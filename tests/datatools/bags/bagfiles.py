@@ -50,7 +50,7 @@ class Drive:
         return sum(1 for m in self.messages if m.topic == topic)
 
 
-def test_jpeg(i: int, size: tuple[int, int] = (64, 48), quality: int = 80, noise: bool = False) -> bytes:
+def sample_jpeg(i: int, size: tuple[int, int] = (64, 48), quality: int = 80, noise: bool = False) -> bytes:
     """A small distinct JPEG per index (``noise`` makes it big, like a camera frame)."""
     w, h = size
     rng = np.random.default_rng(i)
@@ -136,11 +136,11 @@ def make_drive(
     for i, (_t, stamp) in enumerate(stream(image_hz)):
         header = {"stamp": stamp, "frame_id": "camera"}
         if image == "jpeg":
-            data = jpegs[i % len(jpegs)] if jpegs else test_jpeg(i, image_size, noise=jpeg_noise)
+            data = jpegs[i % len(jpegs)] if jpegs else sample_jpeg(i, image_size, noise=jpeg_noise)
             out.append(Msg(image_topic, "sensor_msgs/msg/CompressedImage", stamp + image_latency_ns,
                            {"header": header, "format": "jpeg", "data": data}))
         elif image == "png":
-            img = cv2.imdecode(np.frombuffer(test_jpeg(i, image_size), np.uint8), cv2.IMREAD_COLOR)
+            img = cv2.imdecode(np.frombuffer(sample_jpeg(i, image_size), np.uint8), cv2.IMREAD_COLOR)
             ok, buf = cv2.imencode(".png", img)
             out.append(Msg(image_topic, "sensor_msgs/msg/CompressedImage", stamp + image_latency_ns,
                            {"header": header, "format": "png", "data": buf.tobytes()}))
@@ -171,7 +171,7 @@ def make_drive(
 def raw_image_fields(i: int, size: tuple[int, int], encoding: str) -> dict[str, Any]:
     """A deterministic raw image (``bgr`` is the BGR content it shows) with a padded row stride."""
     w, h = size
-    bgr = cv2.imdecode(np.frombuffer(test_jpeg(i, size), np.uint8), cv2.IMREAD_COLOR)
+    bgr = cv2.imdecode(np.frombuffer(sample_jpeg(i, size), np.uint8), cv2.IMREAD_COLOR)
     conv = {
         "bgr8": None, "rgb8": cv2.COLOR_BGR2RGB, "bgra8": cv2.COLOR_BGR2BGRA, "rgba8": cv2.COLOR_BGR2RGBA,
         "mono8": cv2.COLOR_BGR2GRAY,
