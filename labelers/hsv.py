@@ -262,6 +262,11 @@ def label_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Tab
     return pa.table({"value": pa.array(values, pa.float32())})
 
 
+def job_params(config: HsvConfig) -> dict[str, Any]:
+    """The parameters an HSV label set is keyed by (and :func:`label_shard` reads)."""
+    return {"labeler": "hsv", "config": config.validate().to_params()}
+
+
 def run_hsv(
     dataset: Dataset,
     name: str,
@@ -272,8 +277,7 @@ def run_hsv(
     progress: bool | None = None,
 ) -> RunResult:
     """Label every frame of ``dataset`` with ``config`` into ``labels/<name>/`` (bulk engine)."""
-    config.validate()
-    params = {"labeler": "hsv", "config": config.to_params()}
+    params = job_params(config)
     meta = {"labeler": "hsv", "decode_used": decode_used(config, dataset.image_size), "color": "COLOR_BGR2HSV"}
     return run_column_set(
         dataset, "labels", name, label_shard, params, meta=meta, workers=workers, force=force, progress=progress

@@ -1,0 +1,407 @@
+"""Commands of the labelers: ``revind label hsv|manual|classifier|export-tasks|suggest|report``, ``revind reward``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from datatools.dataset import Dataset
+from labelers.engine import RunResult
+from labelers.errors import LabelInputError
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    label = sub.add_parser("label", help="label frames: HSV thresholds, manual labels, a learned classifier")
+    label_sub = label.add_subparsers(dest="labeler", metavar="LABELER", required=True)
+    _add_hsv(label_sub)
+    _add_manual(label_sub)
+    _add_classifier(label_sub)
+    _add_export_tasks(label_sub)
+    _add_suggest(label_sub)
+    _add_report(label_sub)
+    _add_reward(sub)
+
+
+def _common(p: argparse.ArgumentParser, *, workers_default: str = "all cores") -> None:
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("--name", required=True, help="name of the label set to write (labels/NAME/)")
+    p.add_argument("--workers", type=int, default=None, help=f"processes, one shard each (default: {workers_default})")
+    p.add_argument("--force", action="store_true", help="recompute even when the set is current")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+# ------------------------------------------------------------------------------------------------ hsv
+
+
+def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
+    p = label_sub.add_parser(
+        "hsv",
+        help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
+        description="Label each frame 1 when more than FRACTION of the region's pixels are within the HSV "
+        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
+    )
+    _common(p)
+    p.add_argument("--preset", choices=["grass", "sunny"], default=None, help="start from a ReViND preset")
+    p.add_argument("--lower", type=_triple, default=None, metavar="H,S,V", help="inclusive lower HSV bound")
+    p.add_argument("--upper", type=_triple, default=None, metavar="H,S,V", help="inclusive upper HSV bound")
+    p.add_argument(
+        "--region",
+        type=_floats(4),
+        default=None,
+        metavar="TOP,BOTTOM,LEFT,RIGHT",
+        help="region as fractions of the image (default 0.6667,1,0.3333,0.6667)",
+    )
+    p.add_argument("--fraction", type=float, default=None, help="label 1 above this in-range fraction (default 1/3)")
+    p.add_argument("--size", type=_size, default=None, metavar="WxH", help="working size (default 64x48)")
+    p.add_argument(
+        "--interpolation",
+        choices=["area", "linear", "nearest", "cubic"],
+        default=None,
+        help="resize interpolation (default area)",
+    )
+    p.add_argument(
+        "--decode",
+        choices=["auto", "full", "reduced"],
+        default=None,
+        help="JPEG decoding: auto (reduced, full near the threshold; default), full, reduced",
+    )
+    p.add_argument(
+        "--output", choices=["binary", "fraction"], default=None, help="write 0/1 (default) or the in-range fraction"
+    )
+    p.set_defaults(func=_hsv)
+
+
+def _hsv(args: argparse.Namespace) -> int:
+    from labelers import hsv
+
+    overrides: dict[str, Any] = {
+        "lower": args.lower,
+        "upper": args.upper,
+        "region": args.region,
+        "fraction": args.fraction,
+        "size": args.size,
+        "interpolation": args.interpolation,
+        "decode": args.decode,
+        "output": args.output,
+    }
+    if args.preset is None:
+        if args.lower is None or args.upper is None:
+            raise LabelInputError("give --preset, or both --lower and --upper", field="preset")
+        changes = {k: v for k, v in overrides.items() if v is not None}
+        config = hsv.HsvConfig(**changes).validate()
+    else:
+        config = hsv.preset(args.preset, **overrides)
+    ds = Dataset(args.dataset)
+    result = hsv.run_hsv(ds, args.name, config, workers=args.workers, force=args.force, progress=_tty(args))
+    return _print_result(result, ds, args.json)
+
+
+# --------------------------------------------------------------------------------------------- manual
+
+
+def _add_manual(label_sub: argparse._SubParsersAction) -> None:
+    p = label_sub.add_parser(
+        "manual",
+        help="labels a person made: interval CSV, per-frame CSV or Label Studio JSON export",
+        description="FILE: traj_id,start_step,end_step,value (steps inclusive) | traj_id,step,value | a Label "
+        "Studio JSON / JSON-MIN export of tasks from `revind label export-tasks`. Values in [0, 1]; frames the file "
+        "does not mention stay NaN.",
+    )
+    _common(p, workers_default="1")
+    p.add_argument("--from", dest="source", required=True, metavar="FILE")
+    p.set_defaults(func=_manual)
+
+
+def _manual(args: argparse.Namespace) -> int:
+    from labelers.manual import run_manual
+
+    ds = Dataset(args.dataset)
+    result = run_manual(ds, args.name, args.source, workers=args.workers or 1, force=args.force, progress=_tty(args))
+    return _print_result(result, ds, args.json)
+
+
+# ----------------------------------------------------------------------------------------- classifier
+
+
+def _add_classifier(label_sub: argparse._SubParsersAction) -> None:
+    from labelers.classifier import ClassifierConfig
+
+    d = ClassifierConfig()
+    p = label_sub.add_parser(
+        "classifier",
+        help="train a small CNN on the frames a label set has labelled; label every frame",
+        description="Trains on the labelled frames of --train-on (trajectory split for held-out accuracy/F1, "
+        "stored in meta.json) and writes value = probability and confidence for every frame.",
+    )
+    _common(p)
+    p.add_argument("--train-on", required=True, metavar="LABEL", help="label set whose labelled frames train it")
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--holdout", type=float, default=d.holdout, help="fraction of labelled trajectories held out")
+    p.add_argument("--size", type=_size, default=d.size, metavar="WxH", help="working size (default 64x48)")
+    p.add_argument("--no-augment", action="store_true", help="no flips or brightness jitter")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
+    p.set_defaults(func=_classifier)
+
+
+def _classifier(args: argparse.Namespace) -> int:
+    from labelers.classifier import ClassifierConfig, run_classifier
+
+    config = ClassifierConfig(
+        size=args.size,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        holdout=args.holdout,
+        augment=not args.no_augment,
+        seed=args.seed,
+        threads=args.threads,
+    )
+    ds = Dataset(args.dataset)
+    result = run_classifier(
+        ds, args.name, args.train_on, config, workers=args.workers, force=args.force, progress=_tty(args)
+    )
+    return _print_result(result, ds, args.json)
+
+
+# ------------------------------------------------------------------------------------ export / suggest
+
+
+def _add_export_tasks(label_sub: argparse._SubParsersAction) -> None:
+    p = label_sub.add_parser(
+        "export-tasks",
+        help="write frames and a Label Studio import file so a person can label them",
+        description="SELECTION (comma-separated union): all | TRAJ | TRAJ:START-END | every:N | random:N[:SEED] | "
+        "@FILE.csv (traj_id,step columns, e.g. from `revind label suggest`).",
+    )
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("--name", required=True, help="the label a person will give (shown in the task)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR")
+    p.add_argument("--frames", default="all", metavar="SELECTION")
+    p.add_argument(
+        "--predictions",
+        default=None,
+        metavar="LABEL",
+        help="pre-annotate with this label set's values (e.g. a classifier's)",
+    )
+    p.add_argument(
+        "--image-url",
+        default=None,
+        metavar="PREFIX",
+        help="URL prefix of DIR's files (default: Label Studio local files)",
+    )
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_export_tasks)
+
+
+def _export_tasks(args: argparse.Namespace) -> int:
+    from labelers.frames import FrameIndex, select_frames
+    from labelers.label_studio import export_tasks
+
+    ds = Dataset(args.dataset)
+    rows = select_frames(FrameIndex.of(ds), args.frames)
+    predictions = None
+    if args.predictions:
+        p = ds.read_column_set("labels", args.predictions, ["value"]).column("value").to_numpy()
+        predictions = {int(r): float(p[r]) for r in rows if p[r] == p[r]}
+    res = export_tasks(
+        ds,
+        args.name,
+        args.output,
+        rows,
+        image_url=args.image_url,
+        predictions=predictions,
+        overwrite=args.overwrite,
+        model_version=args.predictions or "",
+    )
+    print(f"wrote {res.tasks} tasks to {res.path} (see {Path(res.path) / 'README.txt'})")
+    return 0
+
+
+def _add_suggest(label_sub: argparse._SubParsersAction) -> None:
+    p = label_sub.add_parser(
+        "suggest",
+        help="rank unlabelled frames whose labels would help the classifier most (uncertainty)",
+    )
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("--name", required=True, help="a classifier's label set")
+    p.add_argument("-k", type=int, default=50, help="how many frames")
+    p.add_argument("--min-gap", type=int, default=5, help="fewest steps between two picks of one trajectory")
+    p.add_argument("-o", "--output", default=None, metavar="FILE.csv", help="write the ranking here (default stdout)")
+    p.add_argument("--export", default=None, metavar="DIR", help="also write them as Label Studio tasks")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_suggest)
+
+
+def _suggest(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from datatools.atomic import atomic_write_bytes
+    from labelers.label_studio import export_tasks, suggest, suggestions_csv
+
+    ds = Dataset(args.dataset)
+    picks = suggest(ds, args.name, args.k, min_gap=args.min_gap)
+    text = suggestions_csv(picks)
+    if args.output:
+        atomic_write_bytes(Path(args.output), text.encode())
+    else:
+        sys.stdout.write(text)
+    if args.export:
+        train_on = ds.column_set_meta("labels", args.name)["train_on"]
+        res = export_tasks(
+            ds,
+            train_on,
+            args.export,
+            np.array([s.row for s in picks], np.int64),
+            predictions={s.row: s.probability for s in picks},
+            overwrite=args.overwrite,
+            model_version=args.name,
+        )
+        print(f"wrote {res.tasks} tasks to {res.path}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- report
+
+
+def _add_report(label_sub: argparse._SubParsersAction) -> None:
+    p = label_sub.add_parser(
+        "report",
+        help="coverage and class balance of every label set; accuracy against ground truth if given",
+    )
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument(
+        "--truth",
+        default=None,
+        metavar="GROUND_TRUTH.parquet",
+        help="per-frame truth (e.g. the synthetic world's ground_truth.parquet)",
+    )
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_report)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from labelers.report import format_report, label_report
+
+    ds = Dataset(args.dataset)
+    report = label_report(ds, truth=args.truth)
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- reward
+
+
+def _add_reward(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reward",
+        help="per-step reward r(s) < 0 from label sets: an inline expression or a TOML spec",
+        description="SPEC: an expression over label sets by name, e.g. '-1 + 0.75*grass', or a TOML file with "
+        "expression, description and a [fill] table. A spec whose reward can reach >= 0 is refused; NaN labels "
+        "need a fill.",
+    )
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("--name", required=True, help="name of the reward set (rewards/NAME/)")
+    p.add_argument("--spec", required=True, metavar="SPEC")
+    p.add_argument(
+        "--fill",
+        action="append",
+        default=None,
+        metavar="LABEL=VALUE",
+        help="value for NaN (unlabelled) frames of LABEL; repeatable",
+    )
+    p.add_argument("--workers", type=int, default=None, help="processes (default 1: rewards are arithmetic)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_reward)
+
+
+def _reward(args: argparse.Namespace) -> int:
+    from labelers.rewards import run_reward
+    from labelers.specs import parse_fill_options, parse_spec
+
+    spec = parse_spec(args.spec, fill=parse_fill_options(args.fill))
+    ds = Dataset(args.dataset)
+    result = run_reward(ds, args.name, spec, workers=args.workers or 1, force=args.force, progress=_tty(args))
+    return _print_result(result, ds, args.json)
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+
+
+def _tty(args: argparse.Namespace) -> bool:
+    return not getattr(args, "json", False) and sys.stderr.isatty()
+
+
+def _print_result(result: RunResult, ds: Dataset, as_json: bool) -> int:
+    summary: dict[str, Any] = {
+        "path": str(result.path),
+        "kind": result.kind,
+        "name": result.name,
+        "skipped": result.skipped,
+        "computed_shards": len(result.computed),
+        "resumed_shards": len(result.resumed),
+        "frames": ds.num_frames,
+    }
+    if as_json:
+        summary["meta"] = result.meta
+        print(json.dumps(summary, indent=2, default=str))
+        return 0
+    what = f"{result.kind}/{result.name}"
+    if result.skipped:
+        print(f"{what} is current (same parameters, same frames); nothing to do (--force to recompute)")
+        return 0
+    resumed = f", resumed {len(result.resumed)} staged shard(s)" if result.resumed else ""
+    print(f"wrote {result.path}: {ds.num_frames} frames, {len(result.computed)} shard(s) computed{resumed}")
+    meta = result.meta
+    if result.kind == "rewards":
+        obs = meta.get("observed", {})
+        observed = f"[{obs.get('min')}, {obs.get('max')}]"
+        print(f"reward {meta['spec']['expression']}: bounds {meta['bounds']}, observed {observed}")
+    elif meta.get("labeler") == "classifier" and meta.get("heldout"):
+        h = meta["heldout"]
+        print(
+            f"held-out ({h['frames']} frames of {len(meta['heldout_trajectories'])} trajectories): "
+            f"accuracy {_fmt(h['accuracy'])}, balanced {_fmt(h['balanced_accuracy'])}, F1 {_fmt(h['f1'])}"
+        )
+    return 0
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def _triple(text: str) -> tuple[int, int, int]:
+    parts = text.split(",")
+    try:
+        values = tuple(int(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r} is not H,S,V (three integers)")
+    return values  # type: ignore[return-value]
+
+
+def _floats(n: int) -> Any:
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) != n:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {n} comma-separated numbers")
+        return values
+
+    return parse
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r} is not WxH, e.g. 64x48")
+    return int(w), int(h)

@@ -1,0 +1,138 @@
+"""``revind label report``: what each label set says, and how right it is where the truth is known.
+
+Per label set: labeler, coverage (labelled frames), positive rate, the classifier's held-out figures
+from meta.json, freshness. With ``truth`` (a Parquet table keyed by ``traj_id`` or ``source_file``,
+plus ``step``; e.g. the synthetic world's ground_truth.parquet), every label set is compared with every
+truth column that names it (``footprint_grass`` for ``grass``, ...): accuracy and balanced accuracy of
+``value >= 0.5`` against ``truth > threshold``, where the threshold is 1/3 for camera-footprint
+fractions (the detector's own rule, so a perfect detector scores 1) and 0.5 for everything else.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from datatools.dataset import Dataset
+from labelers.classifier import binary_metrics
+from labelers.errors import LabelInputError
+
+
+def truth_threshold(column: str) -> float:
+    return 1 / 3 if "footprint" in column else 0.5
+
+
+def load_truth(dataset: Dataset, path: str | Path) -> dict[str, np.ndarray]:
+    """Truth columns aligned with the dataset's rows (NaN where the truth has no row for a frame)."""
+    path = Path(path)
+    if not path.is_file():
+        raise LabelInputError("no such file", path=path, field="truth")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise LabelInputError(f"not a Parquet table ({err})", path=path, field="truth") from err
+    frames_cols = ["traj_id", "step"]
+    key = None
+    if "traj_id" in table.column_names:
+        key = "traj_id"
+    elif "source_file" in table.column_names and "source_file" in dataset.columns():
+        key = "source_file"
+    if key is None or "step" not in table.column_names:
+        raise LabelInputError(
+            "needs a traj_id (or source_file) and a step column",
+            path=path,
+            field="truth",
+            hint="the synthetic world's ground_truth.parquet has them",
+        )
+    if key == "source_file":
+        frames_cols = ["source_file", "step"]
+    frames = dataset.read_columns(frames_cols)
+    f_keys = [
+        f"{a}\x00{b}" for a, b in zip(frames.column(key).to_pylist(), frames.column("step").to_pylist(), strict=True)
+    ]
+    if key == "source_file":
+        f_keys = [f"{Path(a).name}\x00{b}" for a, b in (k.split("\x00") for k in f_keys)]
+    t_key_src = table.column(key).to_pylist()
+    if key == "source_file":
+        t_key_src = [Path(a).name for a in t_key_src]
+    pos = {f"{a}\x00{b}": i for i, (a, b) in enumerate(zip(t_key_src, table.column("step").to_pylist(), strict=True))}
+    idx = np.array([pos.get(k, -1) for k in f_keys], np.int64)
+    out = {}
+    for name in table.column_names:
+        if name in (key, "step", "traj_id", "source_file"):
+            continue
+        col = table.column(name)
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type)):
+            continue
+        values = col.to_numpy(zero_copy_only=False).astype(np.float64)
+        aligned = np.where(idx >= 0, values[np.maximum(idx, 0)], np.nan)
+        out[name] = aligned
+    return out
+
+
+def label_report(dataset: Dataset, truth: str | Path | None = None) -> dict[str, Any]:
+    truth_cols = load_truth(dataset, truth) if truth else {}
+    sets = []
+    for name in dataset.labels():
+        meta = dataset.column_set_meta("labels", name)
+        fresh = meta.get("frames_fingerprint") == dataset.fingerprint
+        entry: dict[str, Any] = {"name": name, "labeler": meta.get("labeler"), "fresh": fresh}
+        if not fresh:
+            sets.append(entry)
+            continue
+        v = dataset.read_column_set("labels", name, ["value"]).column("value").to_numpy()
+        labelled = np.isfinite(v)
+        entry["labelled"] = float(labelled.mean()) if len(v) else 0.0
+        entry["positive_rate"] = float((v[labelled] >= 0.5).mean()) if labelled.any() else None
+        if meta.get("labeler") == "classifier":
+            entry["train_on"] = meta.get("train_on")
+            entry["heldout"] = meta.get("heldout")
+        if meta.get("labeler") == "hsv":
+            entry["decode"] = meta.get("decode_used")
+        comparisons = {}
+        for col, t in truth_cols.items():
+            if name.lower() not in col.lower():
+                continue
+            ok = labelled & np.isfinite(t)
+            if not ok.any():
+                continue
+            m = binary_metrics((t[ok] > truth_threshold(col)).astype(float), v[ok])
+            comparisons[col] = {"threshold": truth_threshold(col), **m}
+        if comparisons:
+            entry["truth"] = comparisons
+        sets.append(entry)
+    return {"dataset": str(dataset.path), "frames": dataset.num_frames, "labels": sets}
+
+
+def _f(v: Any) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [f"labels of {report['dataset']} ({report['frames']} frames)"]
+    if not report["labels"]:
+        lines.append("  none")
+    for e in report["labels"]:
+        if not e["fresh"]:
+            lines.append(f"  {e['name']:<16} {e['labeler']}: STALE (made from other frames)")
+            continue
+        lines.append(
+            f"  {e['name']:<16} {e['labeler']}: labelled {100 * e['labelled']:.1f}%, "
+            f"positive {_f(e['positive_rate'])}" + (f", decode {e['decode']}" if e.get("decode") else "")
+        )
+        if e.get("heldout"):
+            h = e["heldout"]
+            lines.append(
+                f"  {'':<16} held-out (trained on {e['train_on']}): accuracy {_f(h['accuracy'])}, "
+                f"balanced {_f(h['balanced_accuracy'])}, F1 {_f(h['f1'])} on {h['frames']} frames"
+            )
+        for col, m in e.get("truth", {}).items():
+            lines.append(
+                f"  {'':<16} vs {col} > {m['threshold']:.3g}: accuracy {_f(m['accuracy'])}, "
+                f"balanced {_f(m['balanced_accuracy'])}, F1 {_f(m['f1'])} on {m['frames']} frames"
+            )
+    return "\n".join(lines)
