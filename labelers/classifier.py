@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from datatools import images
 from datatools.atomic import atomic_write_bytes
 from datatools.dataset import Dataset
-from labelers.engine import RunResult, run_column_set
+from labelers.engine import RunResult, read_shard_rows, run_column_set
 from labelers.errors import ClassifierError, LabelSetError
 from labelers.frames import FrameIndex
 
@@ -229,7 +229,9 @@ def _load_state(data: bytes, size: tuple[int, int]) -> tuple[Any, dict[str, Any]
     return model, json.loads(blob["extra"])
 
 
-def classifier_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Table:
+def classifier_shard(
+    dataset_path: str, shard: int, params: dict[str, Any], rows: tuple[int, int] | None = None
+) -> pa.Table:
     """value/confidence of one shard from the model trained for ``params`` (kept in the staging folder)."""
     torch = _torch()
     threads = torch.get_num_threads()
@@ -239,7 +241,7 @@ def classifier_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> p
         writer = ds.column_set_writer("labels", params["name"], params)
         size = tuple(params["config"]["size"])
         model, _ = _load_state((writer.staging / MODEL_FILE).read_bytes(), size)
-        jpegs = ds.read_shard(shard, ["image"]).column("image").to_pylist()
+        jpegs = read_shard_rows(ds, shard, ["image"], rows).column("image").to_pylist()
         prob = predict(model, decode_frames(jpegs, size, ds.image_size))
     finally:
         torch.set_num_threads(threads)
@@ -303,6 +305,7 @@ def run_classifier(
         force=force,
         progress=progress,
         desc=f"label {name}",
+        start_method="spawn",
     )
 
 

@@ -1,9 +1,12 @@
 """Bulk engine: run a per-shard function over every frame shard in a local process pool.
 
-A job is ``(kind, name, shard_fn, params)``. ``shard_fn(dataset_path, shard_index, params) -> pa.Table``
-must be a module-level function (picklable) whose result depends only on that shard's frames and
-``params``; that is what lets a distributed engine run the same function later, and what makes the
-three guarantees below hold:
+A job is ``(kind, name, shard_fn, params)``. ``shard_fn(dataset_path, shard_index, params, rows) ->
+pa.Table`` must be a module-level function (picklable) whose result depends only on that shard's frames
+and ``params``; that is what lets a distributed engine run the same function later, and what makes the
+three guarantees below hold. ``rows`` is None (the whole shard) or a half-open ``(start, stop)`` range
+of the shard's rows aligned to its row groups: with several workers a shard is cut into row-group
+pieces, so that a dataset of one big shard still keeps every core busy; the pieces of a shard are
+concatenated in order and the shard is staged when all are done.
 
 - **Resumable**: finished shards are staged by :class:`datatools.dataset.ColumnSetWriter` under a key of
   (params, frames fingerprint); a killed run re-run with the same parameters computes only the rest.
@@ -26,9 +29,11 @@ from typing import Any
 import pyarrow as pa
 from tqdm import tqdm
 
-from datatools.dataset import Dataset
+from datatools.dataset import ROW_GROUP_ROWS, Dataset
 
-ShardFn = Callable[[str, int, dict[str, Any]], pa.Table]
+ShardFn = Callable[[str, int, dict[str, Any], "tuple[int, int] | None"], pa.Table]
+PIECE_ROWS = ROW_GROUP_ROWS
+START_METHODS = ("fork", "spawn", "forkserver")
 
 
 @dataclass
@@ -62,11 +67,14 @@ def run_column_set(
     force: bool = False,
     progress: bool | None = None,
     desc: str | None = None,
+    start_method: str = "fork",
 ) -> RunResult:
     """Compute and commit the column set ``kind/name`` shard by shard (see the module docstring).
 
     ``meta`` (a dict, or a function called after all shards are done) is stored in meta.json beside the
-    parameters, the frames fingerprint and the creation time.
+    parameters, the frames fingerprint and the creation time. ``start_method`` of the worker processes:
+    ``fork`` starts in milliseconds (numpy, OpenCV and Arrow are fork-safe); use ``spawn`` for work that
+    uses torch, whose thread pools do not survive a fork.
     """
     writer = dataset.column_set_writer(kind, name, params)
     if writer.is_current() and not force:
@@ -74,38 +82,78 @@ def run_column_set(
     done = writer.done_shards()
     todo = [i for i in range(dataset.num_shards) if i not in done]
     workers = default_workers() if workers is None else max(1, int(workers))
-    workers = min(workers, max(1, len(todo)))
+    rows = dataset.meta.shard_rows
     if progress is None:
         progress = sys.stderr.isatty()
     bar = tqdm(
         total=dataset.num_frames,
-        initial=sum(dataset.meta.shard_rows[i] for i in done),
+        initial=sum(rows[i] for i in done),
         unit="frame",
         desc=desc or f"{kind[:-1]} {name}",
         disable=not progress,
     )
     path = str(dataset.path)
     try:
-        if workers == 1 or len(todo) <= 1:
+        if workers == 1 or sum(rows[i] for i in todo) <= PIECE_ROWS:
             for i in todo:
-                writer.write_shard(i, shard_fn(path, i, params))
-                bar.update(dataset.meta.shard_rows[i])
+                writer.write_shard(i, shard_fn(path, i, params, None))
+                bar.update(rows[i])
         else:
-            # spawn, not fork: a forked child of a process that has used torch or OpenMP threads can hang.
-            ctx = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = {pool.submit(shard_fn, path, i, params): i for i in todo}
-                try:
-                    for fut in cf.as_completed(futures):
-                        i = futures[fut]
-                        writer.write_shard(i, fut.result())
-                        bar.update(dataset.meta.shard_rows[i])
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+            _run_pool(writer, shard_fn, path, params, todo, rows, workers, start_method, bar)
     finally:
         bar.close()
     extra = meta() if callable(meta) else dict(meta or {})
     target = writer.commit(extra)
     return RunResult(target, kind, name, computed=todo, resumed=sorted(done), meta=dataset.column_set_meta(kind, name))
+
+
+def _run_pool(
+    writer: Any,
+    shard_fn: ShardFn,
+    path: str,
+    params: dict[str, Any],
+    todo: list[int],
+    rows: list[int],
+    workers: int,
+    start_method: str,
+    bar: Any,
+) -> None:
+    if start_method not in START_METHODS:
+        raise ValueError(f"start_method must be one of {START_METHODS}")
+    pieces = [(i, lo, min(lo + PIECE_ROWS, rows[i])) for i in todo for lo in range(0, rows[i], PIECE_ROWS)]
+    results: dict[int, dict[int, pa.Table]] = {i: {} for i in todo}
+    need = {i: sum(1 for p in pieces if p[0] == i) for i in todo}
+    ctx = multiprocessing.get_context(start_method)
+    with cf.ProcessPoolExecutor(max_workers=min(workers, len(pieces)), mp_context=ctx) as pool:
+        futures = {pool.submit(shard_fn, path, i, params, (lo, hi)): (i, lo, hi) for i, lo, hi in pieces}
+        try:
+            for fut in cf.as_completed(futures):
+                i, lo, hi = futures[fut]
+                results[i][lo] = fut.result()
+                bar.update(hi - lo)
+                if len(results[i]) == need[i]:
+                    parts = [results[i][k] for k in sorted(results[i])]
+                    writer.write_shard(i, pa.concat_tables(parts))
+                    del results[i]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+
+def read_shard_rows(dataset: Dataset, shard: int, columns: list[str], rows: tuple[int, int] | None) -> pa.Table:
+    """The named frame columns of ``rows`` (a row-group-aligned range, or None for all) of one shard."""
+    if rows is None:
+        return dataset.read_shard(shard, columns)
+    lo, hi = rows
+    if lo % ROW_GROUP_ROWS:
+        raise ValueError(f"piece start {lo} is not aligned to row groups of {ROW_GROUP_ROWS}")
+    import pyarrow.parquet as pq
+
+    with pq.ParquetFile(dataset.shard_path(shard)) as f:
+        groups = list(range(lo // ROW_GROUP_ROWS, (hi + ROW_GROUP_ROWS - 1) // ROW_GROUP_ROWS))
+        return f.read_row_groups(groups, columns=columns).slice(0, hi - lo)
+
+
+def slice_rows(table: pa.Table, rows: tuple[int, int] | None) -> pa.Table:
+    return table if rows is None else table.slice(rows[0], rows[1] - rows[0])

@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from datatools import images
 from datatools.dataset import Dataset
-from labelers.engine import RunResult, run_column_set
+from labelers.engine import RunResult, read_shard_rows, run_column_set
 from labelers.errors import LabelInputError
 
 DECODE_MODES = ("auto", "full", "reduced")
@@ -253,11 +253,11 @@ def label_image(bgr: NDArray[np.uint8], config: HsvConfig) -> float:
     return float(values_from_counts(np.array([count]), (r1 - r0) * (c1 - c0), config)[0])
 
 
-def label_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Table:
-    """The label table of one frame shard: a pure function of (the shard's frames, ``params``)."""
+def label_shard(dataset_path: str, shard: int, params: dict[str, Any], rows: tuple[int, int] | None = None) -> pa.Table:
+    """The label table of one frame shard (or a row range of it): a pure function of (frames, ``params``)."""
     ds = Dataset(dataset_path)
     config = HsvConfig.from_params(params["config"])
-    jpegs = ds.read_shard(shard, ["image"]).column("image").to_pylist()
+    jpegs = read_shard_rows(ds, shard, ["image"], rows).column("image").to_pylist()
     values = label_jpegs(jpegs, config, ds.image_size)
     return pa.table({"value": pa.array(values, pa.float32())})
 

@@ -31,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 
 from datatools.dataset import Dataset
-from labelers.engine import RunResult, run_column_set
+from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelInputError
 from labelers.frames import FrameIndex
 
@@ -343,7 +343,9 @@ def resolve(label_file: LabelFile, index: FrameIndex) -> np.ndarray:
     return values
 
 
-def manual_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Table:
+def manual_shard(
+    dataset_path: str, shard: int, params: dict[str, Any], rows: tuple[int, int] | None = None
+) -> pa.Table:
     """Labels of one shard from the label file in ``params`` (checked against its recorded sha256)."""
     ds = Dataset(dataset_path)
     label_file = read_label_file(params["source"], params["name"])
@@ -351,7 +353,8 @@ def manual_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Ta
         raise LabelInputError("changed while labels were written", path=params["source"], hint="run again")
     values = resolve(label_file, FrameIndex.of(ds))
     offsets = ds.shard_offsets()
-    return pa.table({"value": pa.array(values[offsets[shard] : offsets[shard + 1]], pa.float32())})
+    table = pa.table({"value": pa.array(values[offsets[shard] : offsets[shard + 1]], pa.float32())})
+    return slice_rows(table, rows)
 
 
 def run_manual(

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from datatools.dataset import Dataset
-from labelers.engine import RunResult, run_column_set
+from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelSetError, RewardSpecError
 from labelers.specs import RewardSpec, evaluate
 
@@ -105,7 +105,9 @@ def _rewards(values: dict[str, np.ndarray], spec: RewardSpec, n: int) -> np.ndar
     return r.astype(np.float32)
 
 
-def reward_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Table:
+def reward_shard(
+    dataset_path: str, shard: int, params: dict[str, Any], rows: tuple[int, int] | None = None
+) -> pa.Table:
     """The reward table of one shard: a pure function of (the shard's label values, ``params``)."""
     ds = Dataset(dataset_path)
     spec = RewardSpec.from_json(params["spec"])
@@ -113,8 +115,10 @@ def reward_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Ta
     for name, source in params["labels"].items():
         if ds.column_set_meta("labels", name).get("key") != source["key"]:
             raise LabelSetError("changed while the reward was computed", path=ds.column_set_dir("labels", name))
-        values[name] = ds.read_column_set("labels", name, ["value"], shard=shard).column("value").to_numpy()
-    r = _rewards(values, spec, ds.meta.shard_rows[shard])
+        column = ds.read_column_set("labels", name, ["value"], shard=shard).column("value")
+        values[name] = slice_rows(pa.table({"value": column}), rows).column("value").to_numpy()
+    n = ds.meta.shard_rows[shard] if rows is None else rows[1] - rows[0]
+    r = _rewards(values, spec, n)
     if not np.all(r < 0):
         raise RewardSpecError("a step reward is not strictly negative after float32 rounding", field="expression")
     return pa.table({"reward": pa.array(r, pa.float32())})

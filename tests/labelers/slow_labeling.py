@@ -19,8 +19,10 @@ from labelers.engine import run_column_set
 PAUSE_S = 0.4
 
 
-def slow_label_shard(dataset_path: str, shard: int, params: dict[str, Any]) -> pa.Table:
-    table = hsv.label_shard(dataset_path, shard, params)
+def slow_label_shard(
+    dataset_path: str, shard: int, params: dict[str, Any], rows: tuple[int, int] | None = None
+) -> pa.Table:
+    table = hsv.label_shard(dataset_path, shard, params, rows)
     time.sleep(PAUSE_S)
     return table
 

@@ -110,11 +110,12 @@ def test_rerun_is_noop_unless_force_or_params_change(tmp_path: Path) -> None:
 
 
 def test_process_pool_matches_inline(tmp_path: Path) -> None:
-    ds, _ = grass_pattern_dataset(tmp_path / "ds", num_traj=3, steps=400, max_shard_rows=512, size=(64, 48))
-    assert ds.num_shards == 3
+    # Shards of 1024 and 176 rows: the pool cuts the first into two row-group pieces.
+    ds, _ = grass_pattern_dataset(tmp_path / "ds", num_traj=3, steps=400, max_shard_rows=1024, size=(64, 48))
+    assert ds.meta.shard_rows == [1024, 176]
     hsv.run_hsv(ds, "inline", hsv.preset("grass"), workers=1, progress=False)
     pooled = hsv.run_hsv(ds, "pool", hsv.preset("grass"), workers=2, progress=False)
-    assert sorted(pooled.computed) == [0, 1, 2]
+    assert sorted(pooled.computed) == [0, 1]
     a = ds.read_column_set("labels", "inline").column("value").to_numpy()
     b = ds.read_column_set("labels", "pool").column("value").to_numpy()
     np.testing.assert_array_equal(a, b)
