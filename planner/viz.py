@@ -1,0 +1,435 @@
+"""Rerun recordings of graphs and routes, and the ``revind viz`` command group (``dataset``, ``graph``).
+
+A graph recording holds, per graph directory ``<g>`` and reward ``<r>`` (all static: a graph has no time)::
+
+    graph/<g>/<r>                 GraphNodes + GraphEdges (directed): the topology, for a graph view
+    map/<g>/nodes                 GeoPoints: the nodes at their GPS positions
+    map/<g>/<r>/edges             GeoLineStrings: one per edge, coloured by its cost per step (cost / d)
+    map/<g>/<r>/routes            GeoLineStrings: the routes planned under <r>, one per --plan pair
+    overhead/image                EncodedImage: a synthetic world's overhead map (with ``world=``)
+    overhead/<g>/<r>/routes       LineStrips2D: the same routes in the overhead map's pixels
+    routes                        TextDocument: the table of routes (length, true grass/sunny fractions)
+
+The default blueprint puts one map per reward side by side (its edges and routes), the overhead maps
+below them when there is a world, and the graph views in a tab.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from datatools.errors import InputError
+from datatools.images import encode_jpeg
+from datatools.viz import colormap, entity_part, log_dataset, recording_file, view_recording
+from planner.graph.errors import QueryError
+from planner.graph.search import Planner, SearchConfig
+from planner.graph.storage import Graph, load_graph
+
+LatLon = tuple[float, float]
+
+ROUTE_COLORS = (
+    (230, 60, 60, 255),
+    (40, 170, 240, 255),
+    (250, 190, 30, 255),
+    (170, 90, 230, 255),
+    (60, 200, 110, 255),
+    (240, 120, 200, 255),
+)
+OVERHEAD_MAX_PX = 1024
+
+
+@dataclass
+class RouteSummary:
+    """One planned route: under which graph and reward, its length and (synthetic worlds) true fractions."""
+
+    graph: str
+    reward: str
+    start: LatLon
+    goal: LatLon
+    nodes: list[int] = field(default_factory=list)
+    latlon: np.ndarray | None = None
+    length_m: float = math.nan
+    cost: float = math.nan
+    true_grass: float = math.nan
+    true_sunny: float = math.nan
+    error: str = ""
+
+
+@dataclass
+class GraphRecordingSummary:
+    path: Path
+    graphs: list[str]
+    rewards: dict[str, list[str]]
+    edges: dict[str, dict[str, int]]
+    routes: list[RouteSummary]
+
+    def table(self) -> str:
+        return routes_table(self.routes)
+
+
+def routes_table(routes: Sequence[RouteSummary]) -> str:
+    """A Markdown table of routes: graph, reward, start -> goal, length, cost, true grass/sunny."""
+    lines = [
+        "| graph | reward | plan | length m | cost | true grass | true sunny |",
+        "|---|---|---|---:|---:|---:|---:|",
+    ]
+    for r in routes:
+        plan = f"({r.start[0]:.6f}, {r.start[1]:.6f}) -> ({r.goal[0]:.6f}, {r.goal[1]:.6f})"
+        if r.error:
+            lines.append(f"| {r.graph} | {r.reward} | {plan} | {r.error} | | | |")
+            continue
+
+        def fmt(v: float, digits: int = 2) -> str:
+            return "" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+        lines.append(
+            f"| {r.graph} | {r.reward} | {plan} | {fmt(r.length_m, 1)} | {fmt(r.cost)} | "
+            f"{fmt(r.true_grass)} | {fmt(r.true_sunny)} |"
+        )
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ planning
+
+
+def plan_routes(
+    graph: Graph, plans: Sequence[tuple[LatLon, LatLon]], rewards: Sequence[str], *, max_join_m: float = 50.0
+) -> list[RouteSummary]:
+    """Routes for every (start, goal) pair under every reward (GPS joins, no images); an unanswerable
+    query becomes a summary with ``error`` set rather than an exception, so the other routes still show."""
+    planner = Planner(graph, None, SearchConfig(max_join_m=max_join_m))
+    out: list[RouteSummary] = []
+    for start, goal in plans:
+        for reward in rewards:
+            summary = RouteSummary(graph.name, reward, tuple(start), tuple(goal))
+            try:
+                plan = planner.plan(tuple(start), tuple(goal), reward=reward)
+            except QueryError as err:
+                summary.error = err.problem
+            else:
+                summary.nodes = list(plan.node_path)
+                summary.latlon = np.array([[w.lat, w.lon] for w in plan.waypoints], dtype=np.float64)
+                summary.length_m = float(plan.length_m)
+                summary.cost = float(plan.total_cost)
+            out.append(summary)
+    return out
+
+
+def add_true_fractions(routes: Sequence[RouteSummary], world: Any) -> None:
+    """Length-weighted true grass and sunny fractions of each route on a synthetic world's rasters."""
+    from datatools.synth.oracle import path_stats
+
+    for r in routes:
+        if r.latlon is not None and len(r.latlon) >= 2:
+            _, r.true_grass, r.true_sunny = path_stats(world, world.latlon_to_world(r.latlon))
+
+
+# ------------------------------------------------------------------------------------------- logging
+
+
+def edge_cost_per_step(graph: Graph, reward: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(src, dst, cost / max(d, 1)) of a reward's edges: the per-step cost the colour shows."""
+    rg = graph.reward_graph(reward)
+    coo = rg.csr.tocoo()
+    # csr.tocoo keeps the data order of the CSR, which ``d`` is aligned with
+    per_step = coo.data / np.maximum(np.asarray(rg.d, dtype=np.float64), 1.0)
+    return coo.row.astype(np.int64), coo.col.astype(np.int64), per_step
+
+
+def log_graph(rec: rr.RecordingStream, graph: Graph, key: str, rewards: Sequence[str]) -> dict[str, int]:
+    """Nodes on the map and per reward: the topology (graph view) and the edges coloured by cost."""
+    lat, lon = graph.lat, graph.lon
+    ids = [str(i) for i in range(graph.num_nodes)]
+    rec.log(
+        f"map/{key}/nodes",
+        rr.GeoPoints(lat_lon=np.column_stack([lat, lon]), radii=-3.0, colors=[(240, 240, 240, 255)]),
+        static=True,
+    )
+    positions = np.column_stack([graph.east, -graph.north])  # graph views draw y down: north up
+    counts: dict[str, int] = {}
+    for reward in rewards:
+        src, dst, per_step = edge_cost_per_step(graph, reward)
+        part = entity_part(reward)
+        rec.log(f"graph/{key}/{part}", rr.GraphNodes(ids, positions=positions, radii=1.0), static=True)
+        rec.log(
+            f"graph/{key}/{part}",
+            rr.GraphEdges([(ids[a], ids[b]) for a, b in zip(src, dst, strict=True)], graph_type="directed"),
+            static=True,
+        )
+        lo, hi = (float(np.min(per_step)), float(np.max(per_step))) if len(per_step) else (0.0, 1.0)
+        if hi - lo <= 1e-6 * max(abs(hi), 1.0):  # one cost per step (the distance graph): one colour
+            per_step, lo, hi = np.full(len(per_step), 0.5), 0.0, 1.0
+        strips = [np.array([[lat[a], lon[a]], [lat[b], lon[b]]]) for a, b in zip(src, dst, strict=True)]
+        if strips:
+            rec.log(
+                f"map/{key}/{part}/edges",
+                rr.GeoLineStrings(lat_lon=strips, colors=colormap(per_step, lo, hi), radii=-1.5),
+                static=True,
+            )
+        counts[reward] = len(src)
+    return counts
+
+
+def log_routes(rec: rr.RecordingStream, key: str, routes: Sequence[RouteSummary], rewards: Sequence[str]) -> None:
+    for i, reward in enumerate(rewards):
+        strips = [r.latlon for r in routes if r.reward == reward and r.latlon is not None and len(r.latlon) >= 2]
+        if strips:
+            color = ROUTE_COLORS[i % len(ROUTE_COLORS)]
+            rec.log(
+                f"map/{key}/{entity_part(reward)}/routes",
+                rr.GeoLineStrings(lat_lon=strips, colors=[color], radii=-4.0),
+                static=True,
+            )
+
+
+@dataclass
+class Overhead:
+    """A synthetic world's overhead map, north up: pixel (col, row) = (x, size - y) / m_per_px."""
+
+    jpeg: bytes
+    m_per_px: float
+    size_m: float
+
+    def to_px(self, world_xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(world_xy, dtype=np.float64)
+        return np.column_stack([xy[:, 0] / self.m_per_px, (self.size_m - xy[:, 1]) / self.m_per_px])
+
+
+def overhead_map(world: Any, max_px: int = OVERHEAD_MAX_PX) -> Overhead:
+    """Ground texture (with shade), buildings and tree trunks in their colours, crowns half-blended."""
+    import cv2
+
+    img = world.texture().bgr.copy()
+    solid = world.solid_height > 0
+    img[solid] = world.solid_bgr[solid]
+    crown = (world.canopy_top > 0) & ~solid
+    img[crown] = (0.5 * img[crown] + 0.5 * world.canopy_bgr[crown]).astype(np.uint8)
+    img = img[::-1]  # row 0 is the southern edge: flip so north is up
+    rows = img.shape[0]
+    factor = max(1, math.ceil(rows / max_px))
+    if factor > 1:
+        img = cv2.resize(img, (img.shape[1] // factor, rows // factor), interpolation=cv2.INTER_AREA)
+    m_per_px = world.size_m / img.shape[0]
+    return Overhead(encode_jpeg(np.ascontiguousarray(img), quality=85), m_per_px, world.size_m)
+
+
+def log_overhead(
+    rec: rr.RecordingStream,
+    overhead: Overhead,
+    world: Any,
+    key: str,
+    routes: Sequence[RouteSummary],
+    rewards: Sequence[str],
+) -> None:
+    rec.log("overhead/image", rr.EncodedImage(contents=overhead.jpeg, media_type="image/jpeg"), static=True)
+    for i, reward in enumerate(rewards):
+        strips = [
+            overhead.to_px(world.latlon_to_world(r.latlon))
+            for r in routes
+            if r.reward == reward and r.latlon is not None and len(r.latlon) >= 2
+        ]
+        if strips:
+            rec.log(
+                f"overhead/{key}/{entity_part(reward)}/routes",
+                rr.LineStrips2D(strips, colors=[ROUTE_COLORS[i % len(ROUTE_COLORS)]], radii=-2.0),
+                static=True,
+            )
+
+
+def graphs_blueprint(keys: Sequence[str], rewards: Sequence[str], has_world: bool, has_routes: bool) -> rrb.Blueprint:
+    """One map per reward side by side; the overhead maps under them; graph views and the table in tabs."""
+    maps = []
+    overheads = []
+    for reward in rewards:
+        part = entity_part(reward)
+        contents = [f"map/{k}/nodes" for k in keys] + [f"map/{k}/{part}/**" for k in keys]
+        maps.append(rrb.MapView(origin="map", contents=contents, name=f"{reward}: edges and routes"))
+        if has_world:
+            over = ["overhead/image"] + [f"overhead/{k}/{part}/**" for k in keys]
+            overheads.append(rrb.Spatial2DView(origin="overhead", contents=over, name=f"{reward}: overhead"))
+    rows: list[Any] = [rrb.Horizontal(*maps)]
+    if overheads:
+        rows.append(rrb.Horizontal(*overheads))
+    if has_routes:
+        rows.append(rrb.TextDocumentView(origin="routes", name="routes"))
+    graph_views = [rrb.GraphView(origin=f"graph/{k}/{entity_part(r)}", name=f"{k} {r}") for k in keys for r in rewards]
+    return rrb.Blueprint(rrb.Tabs(rrb.Vertical(*rows, name="routes by reward"), *graph_views), collapse_panels=False)
+
+
+def _graph_keys(graphs: Sequence[Graph]) -> list[str]:
+    keys: list[str] = []
+    for g in graphs:
+        base = entity_part(g.name)
+        key, n = base, 2
+        while key in keys:
+            key, n = f"{base}_{n}", n + 1
+        keys.append(key)
+    return keys
+
+
+def log_graphs(
+    graph_dirs: Sequence[str | Path],
+    path_rrd: str | Path,
+    *,
+    plans: Sequence[tuple[LatLon, LatLon]] = (),
+    rewards: Sequence[str] | None = None,
+    world: Any | str | Path | None = None,
+    max_join_m: float = 50.0,
+    overwrite: bool = False,
+) -> GraphRecordingSummary:
+    """Write a recording of graph directories, with the routes of ``plans`` (start, goal lat/lon pairs)
+    under each reward drawn side by side; ``world`` (a synthetic ``World`` or its .npz) adds the overhead
+    map and the routes' true grass/sunny fractions. ``rewards``: the graphs' rewards to show (default all)."""
+    if not graph_dirs:
+        raise InputError("no graph directory given", field="GRAPH_DIR")
+    graphs = [load_graph(p) for p in graph_dirs]
+    if world is not None and not hasattr(world, "terrain"):
+        from datatools.synth.world import World
+
+        world = World.load(Path(world))
+    keys = _graph_keys(graphs)
+    all_rewards: list[str] = []
+    for g in graphs:
+        all_rewards += [r for r in g.rewards if r not in all_rewards]
+    shown = list(rewards) if rewards else all_rewards
+    for r in shown:
+        if not any(r in g.rewards for g in graphs):
+            raise InputError(f"no graph has reward {r!r} (have: {', '.join(all_rewards)})", field="--reward")
+    routes: list[RouteSummary] = []
+    edges: dict[str, dict[str, int]] = {}
+    reward_map: dict[str, list[str]] = {}
+    overhead = overhead_map(world) if world is not None else None
+    with recording_file(path_rrd, overwrite=overwrite) as rec:
+        rec.send_blueprint(graphs_blueprint(keys, shown, world is not None, bool(plans)))
+        for g, key in zip(graphs, keys, strict=True):
+            g_rewards = [r for r in shown if r in g.rewards]
+            reward_map[key] = g_rewards
+            edges[key] = log_graph(rec, g, key, g_rewards)
+            g_routes = plan_routes(g, plans, g_rewards, max_join_m=max_join_m) if plans else []
+            if world is not None:
+                add_true_fractions(g_routes, world)
+            log_routes(rec, key, g_routes, g_rewards)
+            if overhead is not None:
+                log_overhead(rec, overhead, world, key, g_routes, g_rewards)
+            routes += g_routes
+        if routes:
+            rec.log("routes", rr.TextDocument(routes_table(routes), media_type="text/markdown"), static=True)
+    return GraphRecordingSummary(Path(path_rrd), keys, reward_map, edges, routes)
+
+
+# ---------------------------------------------------------------------------------------- commands
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``revind viz dataset`` and ``revind viz graph``."""
+    viz = sub.add_parser("viz", help="write rerun recordings (.rrd) of datasets and graphs")
+    viz_sub = viz.add_subparsers(dest="viz_command", metavar="{dataset,graph}", required=True)
+
+    ds = viz_sub.add_parser("dataset", help="camera, labels, rewards, ground truth, GPS map, odometry, collisions")
+    ds.add_argument("dataset", metavar="DATASET")
+    ds.add_argument("-o", "--output", required=True, metavar="FILE.rrd")
+    ds.add_argument("--labels", type=_names, default=None, metavar="A,B", help="label sets to show (default: all)")
+    ds.add_argument("--rewards", type=_names, default=None, metavar="C,D", help="reward sets to show (default: all)")
+    ds.add_argument("--traj", nargs="+", default=None, metavar="ID", help="only these trajectories")
+    ds.add_argument("--every", type=int, default=1, metavar="N", help="one image every N steps (0: none)")
+    ds.add_argument("--color-by", default=None, metavar="LABEL", help="label that colours the GPS track")
+    ds.add_argument("--ground-truth", default=None, metavar="FILE", help="a synthetic world's ground_truth.parquet")
+    _viewer_arguments(ds)
+    ds.set_defaults(func=_viz_dataset)
+
+    gr = viz_sub.add_parser("graph", help="graph nodes, edges by cost, and routes per reward side by side")
+    gr.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")
+    gr.add_argument("-o", "--output", required=True, metavar="FILE.rrd")
+    gr.add_argument(
+        "--plan", nargs=2, action="append", default=[], type=_latlon, metavar=("START", "GOAL"),
+        help="plan START GOAL (LAT,LON each) under every reward; repeatable",
+    )  # fmt: skip
+    gr.add_argument("--reward", nargs="+", default=None, metavar="NAME", help="rewards to show (default: all)")
+    gr.add_argument("--world", default=None, metavar="WORLD.npz", help="synthetic world: overhead map, true fractions")
+    gr.add_argument("--max-join", type=float, default=50.0, help="metres an endpoint may be from the graph")
+    _viewer_arguments(gr)
+    gr.set_defaults(func=_viz_graph)
+
+
+def _viewer_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--spawn", action="store_true", help="also open the recording in a native rerun viewer")
+    view.add_argument("--serve", action="store_true", help="also serve it to a web viewer (until Ctrl-C)")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port of --serve (default 9876)")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port of --serve (default 9090)")
+
+
+def _names(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _latlon(text: str) -> LatLon:
+    parts = text.split(",")
+    try:
+        lat, lon = (float(p) for p in parts)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from err
+    return lat, lon
+
+
+def _open_viewer(args: argparse.Namespace, path: Path) -> None:
+    if args.spawn:
+        view_recording(path)
+    elif args.serve:
+        proc = view_recording(path, serve=True, port=args.port, web_port=args.web_port)
+        print(f"serving {path}: web viewer on http://localhost:{args.web_port} (Ctrl-C to stop)", file=sys.stderr)
+        try:
+            proc.wait()
+        except KeyboardInterrupt:
+            proc.terminate()
+            proc.wait()
+
+
+def _viz_dataset(args: argparse.Namespace) -> int:
+    s = log_dataset(
+        args.dataset,
+        args.output,
+        labels=args.labels,
+        rewards=args.rewards,
+        traj=args.traj,
+        every=args.every,
+        ground_truth=args.ground_truth,
+        color_by=args.color_by,
+        overwrite=args.overwrite,
+    )
+    print(
+        f"wrote {s.path}: {s.frames} frames of {s.trajectories} trajectories, {s.images} images, "
+        f"labels [{', '.join(s.labels)}], rewards [{', '.join(s.rewards)}]"
+        + (f", ground truth [{', '.join(s.ground_truth)}]" if s.ground_truth else "")
+    )
+    _open_viewer(args, s.path)
+    return 0
+
+
+def _viz_graph(args: argparse.Namespace) -> int:
+    s = log_graphs(
+        args.graphs,
+        args.output,
+        plans=[tuple(p) for p in args.plan],
+        rewards=args.reward,
+        world=args.world,
+        max_join_m=args.max_join,
+        overwrite=args.overwrite,
+    )
+    edges = "; ".join(f"{k}: " + ", ".join(f"{r} {n}" for r, n in e.items()) for k, e in s.edges.items())
+    print(f"wrote {s.path}: {len(s.graphs)} graph(s), edges {edges}")
+    if s.routes:
+        print(s.table())
+    _open_viewer(args, s.path)
+    return 0
