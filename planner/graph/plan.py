@@ -55,9 +55,26 @@ class Plan:
     extras: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["origin"] = list(self.origin)
-        return out
+        # Built by hand: dataclasses.asdict deep-copies recursively and costs more than the search itself.
+        return {
+            "graph": self.graph,
+            "reward": self.reward,
+            "node_path": self.node_path,
+            "waypoints": [
+                {"node": w.node, "lat": w.lat, "lon": w.lon, "east": w.east, "north": w.north, "x": w.x, "y": w.y}
+                for w in self.waypoints
+            ],
+            "edge_costs": self.edge_costs,
+            "edge_kinds": self.edge_kinds,
+            "total_cost": self.total_cost,
+            "predicted_utility": self.predicted_utility,
+            "edge_cost_mode": self.edge_cost_mode,
+            "start": asdict(self.start),
+            "goal": asdict(self.goal),
+            "origin": list(self.origin),
+            "length_m": self.length_m,
+            **({"extras": self.extras} if self.extras else {}),
+        }
 
     def describe(self) -> str:
         s, g = self.start, self.goal

@@ -3,8 +3,9 @@
 ``GET /health``, ``GET /graphs``, ``GET /graphs/{name}``, ``POST /plan``. Graphs come only from the
 directories named at start-up; nothing in a request reaches the filesystem. Errors are JSON
 ``{"detail": ...}``: 404 unknown graph or reward, 413 body over the size limit, 422 malformed or
-unanswerable query. Plan handlers are synchronous and run in the server's thread pool, so requests are
-served concurrently; uvicorn finishes in-flight requests on SIGINT/SIGTERM before it exits.
+unanswerable query. Requests are served concurrently: a GPS-only plan (one compiled Dijkstra, about a
+millisecond) runs on the event loop, a plan with an image (encoder and heads, which release the GIL) in the
+thread pool. uvicorn finishes in-flight requests on SIGINT/SIGTERM before it exits.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import base64
 import binascii
 import contextlib
+import functools
+import json
 import logging
 import socket
 import threading
@@ -23,8 +26,9 @@ from typing import Annotated, Any
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
 
 from datatools.errors import RevindError
 from datatools.images import is_jpeg
@@ -230,7 +234,7 @@ def create_app(planners: dict[str, Planner], config: ServiceConfig | None = None
         return _graph_summary(planners[name])
 
     @app.post("/plan", response_model=PlanResponse, responses=ERRORS)
-    def plan(request: PlanRequest) -> Any:
+    async def plan(request: PlanRequest) -> Any:
         planner = planners.get(request.graph)
         if planner is None:
             return _not_found(f"no graph named {request.graph!r}")
@@ -244,17 +248,22 @@ def create_app(planners: dict[str, Planner], config: ServiceConfig | None = None
                 raise QueryError(f"image is not valid base64 ({err})", field="start.image") from err
             if not is_jpeg(image):
                 raise QueryError("image is not a JPEG", field="start.image")
+        call = functools.partial(
+            planner.plan,
+            (request.start.lat, request.start.lon),
+            (request.goal.lat, request.goal.lon),
+            reward=request.reward,
+            heading=request.start.heading,
+            image=image,
+        )
         try:
-            result = planner.plan(
-                (request.start.lat, request.start.lon),
-                (request.goal.lat, request.goal.lon),
-                reward=request.reward,
-                heading=request.start.heading,
-                image=image,
-            )
+            # A GPS-only plan is one compiled Dijkstra (about a millisecond): cheaper on the event loop than a
+            # thread hop. An image runs the encoder and the heads, which release the GIL: the thread pool.
+            result = call() if image is None else await run_in_threadpool(call)
         except NoRouteError as err:
             return JSONResponse({"detail": err.one_line()}, status_code=422)
-        return result.to_json()
+        # The answer is built from typed fields already; returning a Response skips re-validating it.
+        return Response(json.dumps(result.to_json()), media_type="application/json")
 
     app.add_middleware(BodySizeLimit, limit=config.max_body_bytes)
     _set_torch_threads(config.torch_threads)
