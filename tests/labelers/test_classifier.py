@@ -102,3 +102,19 @@ def test_binary_metrics() -> None:
     assert m["accuracy"] == pytest.approx(4 / 6)
     assert m["balanced_accuracy"] == pytest.approx((0.5 + 0.75) / 2)
     assert m["f1"] == pytest.approx(2 * 1 / (2 * 1 + 1 + 1))
+
+
+def test_pool_inference_equals_inline(tmp_path: Path) -> None:
+    # Two row-group pieces per shard across two spawned workers give the inline run's values exactly.
+    ds, truth = grass_pattern_dataset(tmp_path / "ds", num_traj=2, steps=300, size=(64, 48))
+    truth_arr = np.array([truth[k] for k in sorted(truth)], np.float32)
+    partial = np.full(len(truth_arr), np.nan, np.float32)
+    partial[::10] = truth_arr[::10]
+    write_labels(ds, "few", partial)
+    config = ClassifierConfig(epochs=1, threads=2, min_labelled=10)
+    run_classifier(ds, "inline", "few", config, workers=1, progress=False)
+    pooled = run_classifier(ds, "pooled", "few", config, workers=2, progress=False)
+    assert pooled.computed == [0]
+    a = ds.read_column_set("labels", "inline")
+    b = ds.read_column_set("labels", "pooled")
+    np.testing.assert_array_equal(a.column("value").to_numpy(), b.column("value").to_numpy())
