@@ -120,15 +120,25 @@ def view_recording(
 # ------------------------------------------------------------------------------------------ helpers
 
 
+_VIRIDIS: np.ndarray | None = None
+
+
+def _viridis() -> np.ndarray:
+    """(256, 3) RGB lookup table of OpenCV's viridis (built once: applyColorMap costs ~ms per call)."""
+    global _VIRIDIS
+    if _VIRIDIS is None:
+        bgr = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cv2.COLORMAP_VIRIDIS)
+        _VIRIDIS = np.ascontiguousarray(bgr.reshape(256, 3)[:, ::-1])
+    return _VIRIDIS
+
+
 def colormap(values: np.ndarray, vmin: float = 0.0, vmax: float = 1.0) -> np.ndarray:
     """RGBA uint8 (N, 4) viridis colours of ``values`` scaled to [vmin, vmax]; NaN is grey."""
-    values = np.asarray(values, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
     span = vmax - vmin if vmax > vmin else 1.0
     scaled = np.clip((np.nan_to_num(values, nan=vmin) - vmin) / span, 0.0, 1.0)
-    levels = np.round(scaled * 255).astype(np.uint8).reshape(-1, 1)
-    bgr = cv2.applyColorMap(levels, cv2.COLORMAP_VIRIDIS).reshape(-1, 3)
     rgba = np.empty((len(values), 4), np.uint8)
-    rgba[:, :3] = bgr[:, ::-1]
+    rgba[:, :3] = _viridis()[np.round(scaled * 255).astype(np.intp)]
     rgba[:, 3] = 255
     rgba[~np.isfinite(values)] = NAN_RGBA
     return rgba
@@ -210,26 +220,24 @@ def colored_runs(
     else:
         v = np.asarray(values, dtype=np.float64)
         level = np.where(np.isfinite(v), np.floor(np.clip(v, 0, 1) * (TRACK_COLOR_LEVELS - 1e-9)), -1).astype(np.int64)
-    strips: list[np.ndarray] = []
-    colors: list[np.ndarray] = []
-    start = 0
-    while start < n:
-        if not ok[start]:
-            start += 1
-            continue
-        end = start + 1
-        while end < n and ok[end] and traj[end] == traj[start] and level[end] == level[start]:
-            end += 1
-        # join the next run of the same trajectory so the colours meet without a gap
-        stop = end + 1 if end < n and ok[end] and traj[end] == traj[start] else end
-        if stop - start >= 2:
-            strips.append(np.column_stack([lat[start:stop], lon[start:stop]]))
-            lv = level[start]
-            value = np.nan if lv < 0 else (lv + 0.5) / TRACK_COLOR_LEVELS
-            colors.append(colormap(np.array([value]))[0] if values is not None else np.array([60, 120, 230, 255]))
-        start = end
-    rgba = np.asarray(colors, dtype=np.uint8).reshape(-1, 4)
-    return strips, rgba
+    if n == 0:
+        return [], np.zeros((0, 4), np.uint8)
+    same_traj = np.r_[False, traj[1:] == traj[:-1]]
+    cut = np.r_[True, ~(ok[1:] & ok[:-1] & same_traj[1:] & (level[1:] == level[:-1]))]
+    starts = np.flatnonzero(cut)
+    ends = np.r_[starts[1:], n]
+    # join the next run of the same trajectory so the colours meet without a gap
+    joined = np.zeros(len(ends), bool)
+    inside = ends < n
+    joined[inside] = ok[ends[inside]] & same_traj[ends[inside]]
+    stops = ends + joined
+    keep = ok[starts] & (stops - starts >= 2)
+    strips = [np.column_stack([lat[a:b], lon[a:b]]) for a, b in zip(starts[keep], stops[keep], strict=True)]
+    run_levels = level[starts[keep]]
+    if values is None:
+        return strips, np.tile(np.array([60, 120, 230, 255], np.uint8), (len(strips), 1))
+    lv = np.asarray(run_levels, dtype=np.float64)
+    return strips, colormap(np.where(lv < 0, np.nan, (lv + 0.5) / TRACK_COLOR_LEVELS))
 
 
 # ------------------------------------------------------------------------------------- the dataset
