@@ -281,6 +281,13 @@ def _add_report(label_sub: argparse._SubParsersAction) -> None:
         metavar="GROUND_TRUTH.parquet",
         help="per-frame truth (e.g. the synthetic world's ground_truth.parquet)",
     )
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=None,
+        metavar="LABEL=COLUMN",
+        help="also compare LABEL with truth COLUMN (repeatable); columns naming a label pair by themselves",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_report)
 
@@ -288,8 +295,14 @@ def _add_report(label_sub: argparse._SubParsersAction) -> None:
 def _report(args: argparse.Namespace) -> int:
     from labelers.report import format_report, label_report
 
+    compare: dict[str, list[str]] = {}
+    for item in args.compare or []:
+        label, sep, column = item.partition("=")
+        if not sep or not label or not column:
+            raise LabelInputError(f"--compare {item!r} is not LABEL=COLUMN", field="compare")
+        compare.setdefault(label, []).append(column)
     ds = Dataset(args.dataset)
-    report = label_report(ds, truth=args.truth)
+    report = label_report(ds, truth=args.truth, compare=compare)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
 

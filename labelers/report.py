@@ -3,7 +3,8 @@
 Per label set: labeler, coverage (labelled frames), positive rate, the classifier's held-out figures
 from meta.json, freshness. With ``truth`` (a Parquet table keyed by ``traj_id`` or ``source_file``,
 plus ``step``; e.g. the synthetic world's ground_truth.parquet), every label set is compared with every
-truth column that names it (``footprint_grass`` for ``grass``, ...): accuracy and balanced accuracy of
+truth column that names it as one of its ``_``-separated words (``footprint_grass`` and
+``under_robot_grass`` for ``grass``), and with the columns ``compare`` pairs it with: accuracy and balanced accuracy of
 ``value >= 0.5`` against ``truth > threshold``, where the threshold is 1/3 for camera-footprint
 fractions (the detector's own rule, so a perfect detector scores 1) and 0.5 for everything else.
 """
@@ -74,8 +75,27 @@ def load_truth(dataset: Dataset, path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def label_report(dataset: Dataset, truth: str | Path | None = None) -> dict[str, Any]:
+def _pairs(label: str, columns: list[str], compare: dict[str, list[str]]) -> list[str]:
+    named = [c for c in columns if label.lower() in c.lower().split("_")]
+    return named + [c for c in compare.get(label, []) if c not in named]
+
+
+def label_report(
+    dataset: Dataset, truth: str | Path | None = None, compare: dict[str, list[str]] | None = None
+) -> dict[str, Any]:
+    """Summary of every label set (see the module docstring); ``compare``: label -> truth columns."""
     truth_cols = load_truth(dataset, truth) if truth else {}
+    compare = compare or {}
+    for label, cols in compare.items():
+        for col in cols:
+            if col not in truth_cols:
+                raise LabelInputError(
+                    f"no numeric truth column {col!r} (have: {', '.join(truth_cols) or 'none'})",
+                    path=truth,
+                    field="compare",
+                )
+        if label not in dataset.labels():
+            raise LabelInputError(f"no label set {label!r}", path=dataset.path, field="compare")
     sets = []
     for name in dataset.labels():
         meta = dataset.column_set_meta("labels", name)
@@ -94,9 +114,8 @@ def label_report(dataset: Dataset, truth: str | Path | None = None) -> dict[str,
         if meta.get("labeler") == "hsv":
             entry["decode"] = meta.get("decode_used")
         comparisons = {}
-        for col, t in truth_cols.items():
-            if name.lower() not in col.lower():
-                continue
+        for col in _pairs(name, list(truth_cols), compare):
+            t = truth_cols[col]
             ok = labelled & np.isfinite(t)
             if not ok.any():
                 continue

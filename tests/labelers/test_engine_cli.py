@@ -145,3 +145,39 @@ def test_cli_stale_label_set_is_refused(tmp_path: Path, capsys: pytest.CaptureFi
     assert "fingerprint differs" in capsys.readouterr().err
     assert main(["label", "report", str(ds2.path)]) == 0
     assert "STALE" in capsys.readouterr().out
+
+
+def test_report_against_truth(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import pyarrow as pa
+
+    ds, truth = grass_pattern_dataset(tmp_path / "ds", num_traj=2, steps=30, size=(64, 48))
+    keys = sorted(truth)
+    grass = np.array([truth[k] for k in keys], float)
+    footprint = np.where(grass > 0, 0.9, 0.1)
+    footprint[:3] = 0.2  # three frames where the truth disagrees with what the camera sees
+    under = np.roll(grass, 2)  # under the robot: the ground the camera saw two steps earlier
+    table = pa.table(
+        {
+            "traj_id": [k[0] for k in keys][::-1],
+            "step": [k[1] for k in keys][::-1],  # any row order
+            "footprint_grass": footprint[::-1],
+            "under_robot_grass": under[::-1],
+            "note": ["x"] * len(keys),
+        }
+    )
+    gt = tmp_path / "ground_truth.parquet"
+    pq.write_table(table, gt)
+    assert main(["label", "hsv", str(ds.path), "--preset", "grass", "--name", "grass"]) == 0
+    assert main(["label", "hsv", str(ds.path), "--preset", "grass", "--name", "g", "--fraction", "0.5"]) == 0
+    capsys.readouterr()
+    assert main(["label", "report", str(ds.path), "--truth", str(gt), "--compare", "g=footprint_grass", "--json"]) == 0
+    rep = {e["name"]: e for e in json.loads(capsys.readouterr().out)["labels"]}
+    fp = rep["grass"]["truth"]["footprint_grass"]
+    assert fp["frames"] == 60 and fp["threshold"] == pytest.approx(1 / 3)
+    labels = Dataset(ds.path).read_column_set("labels", "grass").column("value").to_numpy()
+    expect = np.mean((labels >= 0.5) == (footprint > 1 / 3))
+    assert fp["accuracy"] == pytest.approx(expect) and expect < 1
+    assert set(rep["grass"]["truth"]) == {"footprint_grass", "under_robot_grass"}
+    assert set(rep["g"]["truth"]) == {"footprint_grass"}  # 'g' is no word of those names: only via --compare
+    assert main(["label", "report", str(ds.path), "--truth", str(gt), "--compare", "g=nope"]) == 1
+    assert "no numeric truth column 'nope'" in capsys.readouterr().err
