@@ -7,7 +7,7 @@ the navigator call; anything with these members works (the tests use closed-form
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -61,6 +61,11 @@ def edge_costs(
     """
     d = np.maximum(np.asarray(steps, dtype=np.float64), MIN_EDGE_STEPS)
     floor = 0.5 * k_min * d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _costs(d, floor, value_r, value_dist, mode)
+
+
+def _costs(d: np.ndarray, floor: np.ndarray, value_r: Any, value_dist: Any, mode: str) -> np.ndarray:
     if value_r is None:
         cost = d if mode == "undiscounted" else -np.asarray(value_dist, dtype=np.float64)
     elif mode == "undiscounted":
