@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from datatools import images
 from datatools.dataset import Dataset
+from datatools.errors import DatasetError
 from labelers.engine import RunResult, read_shard_rows, run_column_set
 from labelers.errors import LabelInputError
 
@@ -258,7 +259,20 @@ def label_shard(dataset_path: str, shard: int, params: dict[str, Any], rows: tup
     ds = Dataset(dataset_path)
     config = HsvConfig.from_params(params["config"])
     jpegs = read_shard_rows(ds, shard, ["image"], rows).column("image").to_pylist()
-    values = label_jpegs(jpegs, config, ds.image_size)
+    det = _Detector(config, ds.image_size)
+    counts = np.empty(len(jpegs), np.int64)
+    for k, jpeg in enumerate(jpegs):
+        try:
+            counts[k] = det.in_range_count(jpeg)
+        except ValueError:
+            row = int(ds.shard_offsets()[shard]) + (rows[0] if rows else 0) + k
+            raise DatasetError(
+                f"frame at row {row} does not decode",
+                path=ds.shard_path(shard),
+                field="image",
+                hint="re-convert the source; `revind info --check` validates a dataset",
+            ) from None
+    values = values_from_counts(counts, det.region_size, config)
     return pa.table({"value": pa.array(values, pa.float32())})
 
 

@@ -126,3 +126,15 @@ def test_fraction_output_on_real_frames(recon: Dataset) -> None:
     hsv.run_hsv(recon, "grass_fraction", hsv.preset("grass", output="fraction"), workers=1, progress=False)
     f = recon.read_column_set("labels", "grass_fraction").column("value").to_numpy()
     assert np.any((f > 0) & (f < 1)) and f.min() >= 0 and f.max() <= 1
+
+
+def test_undecodable_frame_is_one_clear_error(tmp_path: Path) -> None:
+    from datatools.errors import DatasetError
+    from tests.labelers.helpers import frame_jpeg, make_dataset
+
+    good = frame_jpeg((40, 160, 60), size=(64, 48))
+    broken = good[:200] + b"\x00" * 50  # a JPEG header, then garbage
+    ds = make_dataset(tmp_path / "ds", {"a": [good, good, broken]})
+    with pytest.raises(DatasetError, match="frame at row 2 does not decode") as err:
+        hsv.run_hsv(ds, "g", hsv.preset("grass"), workers=1, progress=False)
+    assert err.value.field == "image"
