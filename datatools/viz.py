@@ -597,3 +597,33 @@ def read_recording(path: str | Path) -> dict[str, EntityData]:
             ent.timelines = {k: [v[i] for i in order] for k, v in ent.timelines.items()}
             ent.components = {k: [v[i] for i in order] for k, v in ent.components.items()}
     return out
+
+
+@dataclass
+class BlueprintView:
+    kind: str
+    """The view class: ``"Map"``, ``"2D"``, ``"3D"``, ``"TimeSeries"``, ``"Graph"``, ``"TextDocument"``."""
+    name: str
+    origin: str
+
+
+def read_blueprint_views(path: str | Path) -> list[BlueprintView]:
+    """The views of the default blueprint stored in an .rrd (sorted by name)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    views: list[BlueprintView] = []
+    for store in reader.blueprints():
+        for chunk in reader.store(store=store).stream():
+            path_parts = chunk.entity_path.strip("/").split("/")
+            if len(path_parts) != 2 or path_parts[0] != "view":
+                continue
+            batch = chunk.to_record_batch()
+            row = {n: batch.column(n).to_pylist()[0] for n in batch.schema.names if n.startswith("ViewBlueprint:")}
+
+            def first(key: str, row: dict[str, Any] = row) -> str:
+                value = row.get(f"ViewBlueprint:{key}")
+                return str(value[0]) if value else ""
+
+            views.append(BlueprintView(first("class_identifier"), first("display_name"), first("space_origin")))
+    return sorted(views, key=lambda v: v.name)

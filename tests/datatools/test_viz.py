@@ -21,6 +21,7 @@ from datatools.viz import (
     colormap,
     entity_part,
     log_dataset,
+    read_blueprint_views,
     read_recording,
 )
 
@@ -120,6 +121,9 @@ def test_everything_of_a_dataset_is_in_the_recording(sample: Dataset, tmp_path: 
     points = sum(len(s) for s in strips)
     assert points == n + len(strips) - 3  # one shared point per break inside a trajectory
     assert RrdReader(str(out)).blueprints(), "a default blueprint is part of the file"
+    views = {(v.kind, v.origin) for v in read_blueprint_views(out)}
+    assert {("2D", "camera"), ("Map", "map"), ("TimeSeries", "rewards"), ("3D", "odometry")} <= views
+    assert {v.name for v in read_blueprint_views(out) if v.kind == "TimeSeries"} >= {"labels", "rewards"}
 
 
 def test_traj_every_and_set_selection(sample: Dataset, tmp_path: Path) -> None:

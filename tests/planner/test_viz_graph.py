@@ -23,7 +23,7 @@ from datatools.geo import latlon_to_en
 from datatools.images import decode
 from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
-from datatools.viz import colormap, read_recording, view_recording
+from datatools.viz import colormap, read_blueprint_views, read_recording, view_recording
 from planner.cli import main
 from planner.viz import log_graphs
 
@@ -196,6 +196,12 @@ def test_nodes_edges_by_cost_and_routes_per_reward(lawn, tmp_path: Path) -> None
     assert routes["grass"].length_m > routes["distance"].length_m
     table = rec["/routes"].static_value("TextDocument:text")[0]
     assert "| lawn | grass |" in table and f"{routes['grass'].true_grass:.2f}" in table
+
+    views = read_blueprint_views(out)
+    maps = [v.name for v in views if v.kind == "Map"]
+    assert maps == ["distance: edges and routes", "grass: edges and routes"]  # side by side, one per reward
+    assert [v.name for v in views if v.kind == "2D"] == ["distance: overhead", "grass: overhead"]
+    assert {v.origin for v in views if v.kind == "Graph"} == {"graph/lawn/distance", "graph/lawn/grass"}
 
     image = decode(bytes(rec["/overhead/image"].static_value("EncodedImage:blob")[0]))
     assert image.shape[:2] == (160, 160)
