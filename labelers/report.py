@@ -135,23 +135,24 @@ def format_report(report: dict[str, Any]) -> str:
     lines = [f"labels of {report['dataset']} ({report['frames']} frames)"]
     if not report["labels"]:
         lines.append("  none")
+    width = max([16] + [len(e["name"]) for e in report["labels"]])
     for e in report["labels"]:
         if not e["fresh"]:
-            lines.append(f"  {e['name']:<16} {e['labeler']}: STALE (made from other frames)")
+            lines.append(f"  {e['name']:<{width}} {e['labeler']}: STALE (made from other frames)")
             continue
         lines.append(
-            f"  {e['name']:<16} {e['labeler']}: labelled {100 * e['labelled']:.1f}%, "
+            f"  {e['name']:<{width}} {e['labeler']}: labelled {100 * e['labelled']:.1f}%, "
             f"positive {_f(e['positive_rate'])}" + (f", decode {e['decode']}" if e.get("decode") else "")
         )
         if e.get("heldout"):
             h = e["heldout"]
             lines.append(
-                f"  {'':<16} held-out (trained on {e['train_on']}): accuracy {_f(h['accuracy'])}, "
+                f"  {'':<{width}} held-out (trained on {e['train_on']}): accuracy {_f(h['accuracy'])}, "
                 f"balanced {_f(h['balanced_accuracy'])}, F1 {_f(h['f1'])} on {h['frames']} frames"
             )
         for col, m in e.get("truth", {}).items():
             lines.append(
-                f"  {'':<16} vs {col} > {m['threshold']:.3g}: accuracy {_f(m['accuracy'])}, "
+                f"  {'':<{width}} vs {col} > {m['threshold']:.3g}: accuracy {_f(m['accuracy'])}, "
                 f"balanced {_f(m['balanced_accuracy'])}, F1 {_f(m['f1'])} on {m['frames']} frames"
             )
     return "\n".join(lines)
