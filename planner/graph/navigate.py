@@ -259,7 +259,8 @@ class SynthEnv:
         from datatools.synth.oracle import path_stats
 
         length, grass, sunny = path_stats(self.world, path_xy)
-        return {"length_m": length, "grass": grass, "sunny": sunny}
+        # length-weighted sums can overshoot 1 by a rounding error
+        return {"length_m": length, "grass": min(grass, 1.0), "sunny": min(sunny, 1.0)}
 
 
 def sample_pairs(

@@ -16,6 +16,7 @@ import contextlib
 import functools
 import json
 import logging
+import signal
 import socket
 import threading
 import time
@@ -296,7 +297,18 @@ def run_server(
 
     config = config or ServiceConfig()
     app = create_app(load_planners(dirs, config), config)
-    uvicorn.run(app, host=host, port=port, workers=1, log_level="info", timeout_graceful_shutdown=10)
+
+    class GracefulServer(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            super().handle_exit(sig, frame)
+            # uvicorn re-raises the captured signal after its graceful shutdown; SIGTERM is the normal way to
+            # stop a service, so it ends with exit code 0 instead of death by signal (Ctrl-C still gives 130).
+            captured = getattr(self, "_captured_signals", None)
+            if sig == signal.SIGTERM and isinstance(captured, list) and sig in captured:
+                captured.remove(sig)
+
+    server_config = uvicorn.Config(app, host=host, port=port, workers=1, log_level="info", timeout_graceful_shutdown=10)
+    GracefulServer(server_config).run()
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -173,3 +173,45 @@ def test_openapi_fuzzing_finds_no_server_error(server: str) -> None:
 
         fuzz()
     assert not errors, errors[:5]
+
+
+def test_revind_serve_binds_loopback_and_exits_cleanly_on_sigterm(planners) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from planner.graph.service import free_port
+
+    port = free_port()
+    graph_dir = str(planners["campus"].graph.path)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "serve", graph_dir, "--port", str(port), "--no-run"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(url + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None and time.monotonic() < deadline, "server did not start"
+            time.sleep(0.2)
+        r = httpx.post(url + "/plan", json=_plan_body())
+        assert r.status_code == 200
+        # --no-run: an image cannot be joined by V, and the answer says what to do instead
+        image = base64.b64encode(jpeg(GREY_RGB)).decode()
+        r = httpx.post(url + "/plan", json=_plan_body(heading=0.0, image=image))
+        assert r.status_code == 422 and "without an image" in r.json()["detail"]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+        log = proc.stdout.read()
+        assert f"http://127.0.0.1:{port}" in log
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

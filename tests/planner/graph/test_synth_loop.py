@@ -1,0 +1,115 @@
+"""The navigator in the synthetic world's closed loop (renderer, unicycle with collisions, true rasters).
+
+Prior traversals of a generated world (``datatools.synth.collect.traverse``) become a dataset; the graph is
+built over it with the closed-form run double (a small candidate radius, so routes follow the drives),
+and :class:`SynthEnv` drives start/goal pairs taken along the traversals.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from datatools.dataset import Dataset, DatasetWriter
+from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.navigate import NavConfig, Navigator, SynthEnv
+from planner.graph.search import Planner
+from planner.graph.storage import load_graph, write_graph
+from tests.planner.graph.conftest import ClosedFormRun
+
+world_mod = pytest.importorskip("datatools.synth.world", reason="the synthetic world (issue 3)")
+collect = pytest.importorskip("datatools.synth.collect", reason="the synthetic world (issue 3)")
+camera_mod = pytest.importorskip("datatools.synth.camera", reason="the synthetic world (issue 3)")
+robot_mod = pytest.importorskip("datatools.synth.robot", reason="the synthetic world (issue 3)")
+oracle = pytest.importorskip("datatools.synth.oracle", reason="the synthetic world (issue 3)")
+
+
+@pytest.fixture(scope="module")
+def world_and_graph(tmp_path_factory):
+    root: Path = tmp_path_factory.mktemp("synth")
+    world = world_mod.World.generate(5, size_m=96)
+    rng = np.random.default_rng(0)
+    robot = robot_mod.RobotConfig()
+    routes = collect.RoutePlanner(world, collect.TraversalConfig(distance_m=(40.0, 80.0)), robot)
+    cam = camera_mod.Camera((64, 48))
+    drives = []
+    while len(drives) < 3:
+        d = collect.traverse(world, rng, routes, robot, max_steps=400)
+        if len(d) > 60 and not any(d.collision):
+            drives.append(d)
+    with DatasetWriter(root / "ds", origin=tuple(world.gps_origin)) as writer:
+        for k, d in enumerate(drives):
+            poses = np.asarray(d.poses)
+            latlon = world.world_to_latlon(poses[:, :2])
+            n = len(poses)
+            writer.add_trajectory(
+                pa.table(
+                    {
+                        "traj_id": [f"drive-{k}"] * n,
+                        "step": pa.array(np.arange(n), pa.int32()),
+                        "timestamp": 1.7e9 + k * 1e4 + np.r_[0.0, np.cumsum(d.dts[:-1])],
+                        "image": pa.array([cam.render_jpeg(world, p) for p in poses], pa.binary()),
+                        "lat": latlon[:, 0],
+                        "lon": latlon[:, 1],
+                        "x": poses[:, 0],
+                        "y": poses[:, 1],
+                        "yaw": poses[:, 2],
+                        "linear_velocity": pa.array(d.linear, pa.float32()),
+                        "angular_velocity": pa.array(d.angular, pa.float32()),
+                        "collision": np.asarray(d.collision),
+                        "heading": poses[:, 2],
+                    }
+                )
+            )
+    ds = Dataset(root / "ds")
+    run = ClosedFormRun(max_training_rho=2.5)
+    result = build_from_dataset(ds, run, None, GraphConfig(), k_min={"grass": 0.25})
+    write_graph(result, root / "g", origin=ds.origin, run_info={}, dataset_info={})
+    return world, Planner(load_graph(root / "g"), run), run
+
+
+def test_synth_env_renders_moves_and_collides(world_and_graph) -> None:
+    world, planner, _ = world_and_graph
+    free = ~world.blocked(0.3)
+    dist = world.obstacle_distance()
+    # a free cell 1.5-2 m from an obstacle, facing it
+    rows, cols = np.nonzero(free & (dist > 1.5) & (dist < 2.0))
+    start = world.cell_to_world(np.array([rows[0], cols[0]]))
+    rs, cs = np.nonzero(world.solid_height > 0)
+    solid_xy = world.cell_to_world(np.column_stack([rs, cs]))
+    target = solid_xy[np.argmin(np.hypot(*(solid_xy - start).T))]
+    heading = math.atan2(target[1] - start[1], target[0] - start[0])
+    env = SynthEnv(world, np.r_[start, heading], (64, 48))
+    obs = env.observe()
+    assert obs.image.shape == (48, 64, 3) and obs.image.dtype == np.uint8
+    lat, lon = world.world_to_latlon(start)
+    assert obs.lat == pytest.approx(lat) and obs.lon == pytest.approx(lon)
+    collided = False
+    for _ in range(20):
+        collided = env.step(1.0, 0.0).collided
+        if collided:
+            break
+    assert collided
+    truth = env.path_truth(np.array([start, start + [3.0, 0.0]]))
+    assert 0.0 <= truth["grass"] <= 1.0 and truth["length_m"] == pytest.approx(3.0)
+
+
+def test_navigator_follows_prior_traversals_to_the_goal(world_and_graph) -> None:
+    world, planner, run = world_and_graph
+    g = planner.graph
+    traj = np.asarray(g.nodes.column("traj_id").to_pylist())
+    results = []
+    for name in sorted(set(traj))[:2]:
+        idx = np.flatnonzero(traj == name)
+        a, b = int(idx[1]), int(idx[-2])
+        start_xy = world.latlon_to_world(np.array([g.lat[a], g.lon[a]]))
+        env = SynthEnv(world, np.r_[start_xy, g.heading[a]], (64, 48))
+        res = Navigator(planner, run, "distance", NavConfig(goal_radius_m=2.0)).run(env, (g.lat[b], g.lon[b]))
+        results.append(res)
+    assert all(r.success for r in results), results
+    assert all(r.path_length_m > 20 for r in results)
+    assert all(0.0 <= r.grass_fraction <= 1.0 and 0.0 <= r.sun_fraction <= 1.0 for r in results), results
