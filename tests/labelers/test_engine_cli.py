@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -114,7 +115,7 @@ def test_cli_label_reward_report_and_errors(sharded: Dataset, tmp_path: Path, ca
     assert np.all(r < 0)
     assert main(["label", "report", ds]) == 0
     text = capsys.readouterr().out
-    assert "side             manual: labelled 6.5%" in text and "sunny" in text
+    assert re.search(r"side +manual: labelled 6.5%", text) and "sunny" in text
     # Errors: one line, exit 1, no traceback.
     cases = [
         (["reward", ds, "--name", "x", "--spec", "-1 + 0.75*nope"], "unknown label 'nope'"),
