@@ -178,10 +178,9 @@ class Planner:
         if start.method == "image":
             costs.append(start_costs[path[0]][0])
             kinds.append("start")
-        for u, v in zip(path[:-1], path[1:], strict=True):
-            k = rg.edge_index(u, v)
-            costs.append(float(rg.csr.data[k]))
-            kinds.append("learned" if rg.kind[k] else "temporal")
+        k = rg.edge_indices(np.asarray(path[:-1]), np.asarray(path[1:]))
+        costs += rg.csr.data[k].tolist()
+        kinds += ["learned" if x else "temporal" for x in rg.kind[k].tolist()]
         se, sn = start_en
         pts: list[Waypoint] = []
         if start.method == "image":

@@ -122,11 +122,18 @@ class RewardGraph:
     def num_edges(self) -> int:
         return int(self.csr.nnz)
 
-    def edge_index(self, u: int, v: int) -> int:
-        lo, hi = self.csr.indptr[u], self.csr.indptr[u + 1]
-        k = lo + int(np.searchsorted(self.csr.indices[lo:hi], v))
-        if k >= hi or self.csr.indices[k] != v:
-            raise KeyError((u, v))
+    _keys: np.ndarray | None = field(default=None, repr=False)
+
+    def edge_indices(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Positions in ``csr.data`` of the edges u[k] -> v[k] (KeyError if one is missing)."""
+        n = self.csr.shape[0]
+        if self._keys is None:
+            rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.csr.indptr))
+            self._keys = rows * n + self.csr.indices  # sorted: CSR rows in order, columns sorted within a row
+        want = np.asarray(u, dtype=np.int64) * n + np.asarray(v, dtype=np.int64)
+        k = np.searchsorted(self._keys, want)
+        if len(k) and (k.max() >= len(self._keys) or np.any(self._keys[k] != want)):
+            raise KeyError("edge not in the graph")
         return k
 
 

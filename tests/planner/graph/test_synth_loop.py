@@ -113,3 +113,30 @@ def test_navigator_follows_prior_traversals_to_the_goal(world_and_graph) -> None
     assert all(r.success for r in results), results
     assert all(r.path_length_m > 20 for r in results)
     assert all(0.0 <= r.grass_fraction <= 1.0 and 0.0 <= r.sun_fraction <= 1.0 for r in results), results
+
+
+def test_revind_navigate_writes_per_episode_results(world_and_graph, tmp_path: Path, monkeypatch, capsys) -> None:
+    import json
+
+    from planner import cli as revind_cli
+    from planner.graph import search
+
+    world, planner, run = world_and_graph
+    world_file = tmp_path / "world.npz"
+    world.save(world_file)
+    monkeypatch.setattr(search, "load_model_for", lambda graph: run)
+    out = tmp_path / "episodes.jsonl"
+    argv = ["navigate", str(planner.graph.path), "--world", str(world_file), "--pairs", "2", "--reward", "distance"]
+    argv += ["--render-size", "64x48", "-o", str(out), "--json"]
+    assert revind_cli.main(argv) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(rows) == 2
+    for row in rows:
+        assert {"success", "path_length_m", "collisions", "grass_fraction", "sun_fraction", "straight_line_m"} <= set(
+            row
+        )
+        assert row["reward"] == "distance"
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["distance"]["episodes"] == 2
+    assert set(summary["distance"]["bins"]) == {"0-50 m", "50-150 m", "150-500 m"}
+    assert revind_cli.main(argv) == 1  # output exists
