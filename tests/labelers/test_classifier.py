@@ -13,6 +13,7 @@ from datatools.dataset import Dataset
 from labelers.classifier import ClassifierConfig, binary_metrics, run_classifier, split_trajectories
 from labelers.errors import ClassifierError, LabelSetError
 from labelers.label_studio import export_tasks, suggest
+from planner.cli import main
 from tests.labelers.helpers import grass_pattern_dataset
 
 FAST = ClassifierConfig(epochs=6, batch_size=32, threads=2, min_labelled=10)
@@ -69,6 +70,17 @@ def test_trains_on_labelled_frames_and_labels_every_frame(labelled: tuple[Datase
     out = export_tasks(ds, "side", Path(ds.path).parent / "next", np.array(rows), predictions=predictions)
     tasks = json.loads((out.path / "tasks.json").read_text())
     assert tasks[0]["predictions"][0]["result"][0]["value"]["choices"][0] in ("yes", "no")
+    # The same through the command line: a ranking CSV, and tasks ready for Label Studio.
+    tmp = Path(ds.path).parent
+    argv = ["label", "suggest", str(ds.path), "--name", "side_cnn", "-k", "10", "--min-gap", "4"]
+    assert main([*argv, "-o", str(tmp / "next.csv"), "--export", str(tmp / "next_cli")]) == 0
+    lines = (tmp / "next.csv").read_text().splitlines()
+    assert lines[0] == "traj_id,step,row,probability,uncertainty" and [int(x.split(",")[2]) for x in lines[1:]] == rows
+    assert len(json.loads((tmp / "next_cli" / "tasks.json").read_text())) == 10
+    sel = ["--frames", f"@{tmp / 'next.csv'}", "--predictions", "side_cnn"]
+    assert main(["label", "export-tasks", str(ds.path), "--name", "side", "-o", str(tmp / "again"), *sel]) == 0
+    again = json.loads((tmp / "again" / "tasks.json").read_text())
+    assert sorted(t["data"]["row"] for t in again) == sorted(rows) and all("predictions" in t for t in again)
 
 
 def test_classifier_refuses_unusable_labels(labelled: tuple[Dataset, np.ndarray]) -> None:
