@@ -365,10 +365,15 @@ def recorded_temporal_costs(nodes: NodeSet, rewards_per_frame: np.ndarray) -> np
 def node_features(
     dataset: Dataset, nodes: NodeSet, model: ValueModel, batch: int = 256, progress: bool = False
 ) -> np.ndarray:
-    """Encoder features of every node's frame, computed once (frames cache when the IQL package has it)."""
+    """Encoder features of every node's frame, computed once per node.
+
+    Frames come from the IQL frames cache when it already exists for this dataset (training made it);
+    otherwise only the node frames are decoded, by the run's own ``preprocess`` (the same recipe): nodes are
+    about one frame in ten, so building the whole cache for them would decode ten times too much.
+    """
     from tqdm import tqdm
 
-    cache = _frames_cache(dataset, model)
+    cache = _existing_frames_cache(dataset, model)
     out: list[np.ndarray] = []
     for a in tqdm(range(0, len(nodes), batch), desc="node features", unit="batch", disable=not progress):
         rows = nodes.row[a : a + batch]
@@ -377,12 +382,15 @@ def node_features(
     return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
 
 
-def _frames_cache(dataset: Dataset, model: ValueModel) -> np.ndarray | None:
+def _existing_frames_cache(dataset: Dataset, model: ValueModel) -> np.ndarray | None:
     try:
-        from planner.iql.frames_cache import frames_for
+        from planner.iql.frames_cache import cache_path, frames_for
     except ImportError:
         return None
-    return frames_for(dataset, size=tuple(model.image_size))
+    size = tuple(model.image_size)
+    if not cache_path(dataset, size).is_file():
+        return None
+    return frames_for(dataset, size=size)
 
 
 def reward_floors(dataset: Dataset, rewards: Iterable[str], given: dict[str, float]) -> tuple[dict, dict]:

@@ -117,6 +117,12 @@ def _graph_build(args: argparse.Namespace) -> int:
             f"wrote {output}: {result.stats['nodes']} nodes, {result.stats['temporal_edges']} temporal and "
             f"{result.stats['learned_edges']} learned edges, radius {result.radius_m:.1f} m"
         )
+        sources = result.stats.get("heading_sources", {})
+        if sources.get("travel") or sources.get("unknown"):
+            print(
+                f"  node headings: {sources.get('dataset', 0)} from the dataset, {sources.get('travel', 0)} from the "
+                f"direction of travel (heading was NaN), {sources.get('unknown', 0)} unknown (robot never moved)"
+            )
         for name, g in result.stats["graphs"].items():
             print(f"  {name:<16} edges {g['edges_before_pruning']} -> {g['edges_after_pruning']} after pruning")
     return 0

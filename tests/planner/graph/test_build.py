@@ -210,3 +210,17 @@ def test_load_refuses_a_broken_graph_dir(two_route_dataset, tmp_path: Path) -> N
     (out / "edges.parquet").unlink()
     with pytest.raises(GraphError, match="missing"):
         load_graph(out)
+
+
+def test_node_frames_come_from_an_existing_frames_cache(two_route_dataset, monkeypatch) -> None:
+    frames_cache = pytest.importorskip("planner.iql.frames_cache")
+    run = ClosedFormRun()
+
+    def no_decoding(jpegs):
+        raise AssertionError("decoded JPEGs although the frames cache exists")
+
+    frames_cache.frames_for(two_route_dataset, size=run.image_size)
+    monkeypatch.setattr(run, "preprocess", no_decoding)
+    result = _build(two_route_dataset, run)
+    assert run.encoded_frames == len(result.nodes)
+    assert np.all(result.features[:, 0] >= 0)
