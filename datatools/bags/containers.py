@@ -55,7 +55,12 @@ def _unreadable(path: Path, err: BaseException, what: str = "cannot be opened") 
 
 
 class Container(ABC):
-    """One recording. Use as a context manager; :meth:`messages` yields ``(topic, log_time_ns, message)``."""
+    """One recording. Use as a context manager.
+
+    :meth:`messages` yields ``(topic, log_time_ns, raw)`` (serialised bytes), :meth:`deserialize` turns
+    ``raw`` into a rosbags message object, :meth:`is_ros1` says which serialisation it is in (ROS1 or CDR),
+    so that hot message types can be parsed without building objects (:mod:`datatools.bags.messages`).
+    """
 
     kind: str = "?"
 
@@ -70,7 +75,13 @@ class Container(ABC):
     def topics(self) -> dict[str, TopicInfo]: ...
 
     @abstractmethod
-    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]: ...
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]: ...
+
+    @abstractmethod
+    def deserialize(self, topic: str, raw: bytes) -> Any: ...
+
+    @abstractmethod
+    def is_ros1(self, topic: str) -> bool: ...
 
     def open(self) -> None:  # noqa: B027 - optional hook
         pass
@@ -91,8 +102,13 @@ class Container(ABC):
         self.close()
         return False
 
-    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
-        """Decoded messages of ``topics`` in log-time order; reader failures become :class:`BagError`."""
+    def decoded(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+        """Like :meth:`messages`, with each message deserialised."""
+        for topic, log_ns, raw in self.messages(topics):
+            yield topic, log_ns, self.deserialize(topic, raw)
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
+        """Serialised messages of ``topics`` in log-time order; reader failures become :class:`BagError`."""
         self.counts = {t: 0 for t in topics}
         it = self._iter(topics)
         while True:
@@ -125,12 +141,14 @@ class RosbagsContainer(Container):
         super().__init__(path)
         self.kind = kind
         self._reader: Any = None
+        self._msgtypes: dict[str, str] = {}
 
     def open(self) -> None:
         from rosbags.highlevel import AnyReader
 
         self._reader = AnyReader([self.path], default_typestore=_default_typestore(self.path.suffix == ".bag"))
         self._reader.open()
+        self._msgtypes = {c.topic: c.msgtype for c in self._reader.connections}
 
     def close(self) -> None:
         if self._reader is not None and self._reader.stack is not None:
@@ -147,13 +165,18 @@ class RosbagsContainer(Container):
     def _connections(self, topics: Collection[str]) -> list[Any]:
         return [c for c in self._reader.connections if c.topic in topics]
 
-    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
         conns = self._connections(topics)
         if not conns:
             return
-        deserialize = self._reader.deserialize
         for conn, log_ns, raw in self._reader.messages(connections=conns):
-            yield conn.topic, log_ns, deserialize(raw, conn.msgtype)
+            yield conn.topic, log_ns, raw
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        return self._reader.deserialize(raw, self._msgtypes[topic])
+
+    def is_ros1(self, topic: str) -> bool:
+        return not self._reader.is2
 
 
 class Rosbag2FolderContainer(RosbagsContainer):
@@ -204,6 +227,11 @@ class Rosbag2FolderContainer(RosbagsContainer):
             yield from self._direct._iter(topics)
             return
         yield from super()._iter(topics)
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        if self._direct is not None:
+            return self._direct.deserialize(topic, raw)
+        return super().deserialize(topic, raw)
 
 
 # ---------------------------------------------------------------------- storage files read directly
@@ -278,15 +306,20 @@ class DirectStorageContainer(Container):
     def topics(self) -> dict[str, TopicInfo]:
         return self._topics
 
-    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
-        types = {n: self._topics[n].msgtype for n in topics if n in self._topics}
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
+        wanted = [n for n in topics if n in self._topics]
         if self.storage == "sqlite3":
-            streams = [self._sqlite_rows(db, list(types)) for db in self._dbs]
+            streams = [self._sqlite_rows(db, wanted) for db in self._dbs]
         else:
-            streams = [_mcap_raw(f, list(types)) for f in self.files]
-        deserialize = self._typestore.deserialize_cdr
+            streams = [_mcap_raw(f, wanted) for f in self.files]
         for log_ns, topic, raw in heapq.merge(*streams, key=lambda r: r[0]):
-            yield topic, log_ns, deserialize(raw, types[topic])
+            yield topic, log_ns, raw
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        return self._typestore.deserialize_cdr(raw, self._topics[topic].msgtype)
+
+    def is_ros1(self, topic: str) -> bool:
+        return False
 
     @staticmethod
     def _sqlite_rows(db: sqlite3.Connection, topics: list[str]) -> Iterator[tuple[int, str, bytes]]:
@@ -360,7 +393,7 @@ class McapContainer(Container):
     def topics(self) -> dict[str, TopicInfo]:
         return self._topics
 
-    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
         wanted = [t for t in topics if t in self._topics]
         for t in wanted:
             if self._encodings[t] not in ("ros1", "cdr"):
@@ -370,12 +403,16 @@ class McapContainer(Container):
                     field=t,
                     hint="convert the file to a ROS bag first",
                 )
-        types = {t: self._topics[t].msgtype for t in wanted}
-        ros1 = {t: self._encodings[t] == "ros1" for t in wanted}
-        ts = self._typestore
         for log_ns, topic, raw in _mcap_raw(self.path, wanted):
-            decode = ts.deserialize_ros1 if ros1[topic] else ts.deserialize_cdr
-            yield topic, log_ns, decode(raw, types[topic])
+            yield topic, log_ns, raw
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        ts = self._typestore
+        decode = ts.deserialize_ros1 if self.is_ros1(topic) else ts.deserialize_cdr
+        return decode(raw, self._topics[topic].msgtype)
+
+    def is_ros1(self, topic: str) -> bool:
+        return self._encodings[topic] == "ros1"
 
 
 # ----------------------------------------------------------------------------------------- dispatch

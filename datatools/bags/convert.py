@@ -142,11 +142,40 @@ def bag_stem(path: Path) -> str:
 # ------------------------------------------------------------------------------------ one bag
 
 
-def _stamp(msg: Any, log_ns: int, clock: str) -> int:
-    if clock == "log":
-        return log_ns
-    s = m.stamp_ns(msg)
-    return log_ns if s is None else s
+def _decoders(container: Container, choice: TopicChoice) -> dict[str, Callable[[bytes], tuple[int | None, Any]]]:
+    """Per topic: raw bytes -> (header stamp ns or None, what the matcher takes for its role)."""
+    roles = choice.role_of()
+    out: dict[str, Callable[[bytes], tuple[int | None, Any]]] = {}
+    for topic, role in roles.items():
+        msgtype = choice.types[topic]
+        ros1 = container.is_ros1(topic)
+
+        def slow(raw: bytes, topic: str = topic, role: str = role, msgtype: str = msgtype) -> tuple[int | None, Any]:
+            msg = container.deserialize(topic, raw)
+            if role == "image":
+                return m.stamp_ns(msg), m.image_payload(msg, msgtype)
+            if role == "odom":
+                return m.stamp_ns(msg), m.odometry_values(msg)
+            if role == "gps":
+                return m.stamp_ns(msg), m.gps_values(msg)
+            if role == "cmd":
+                return m.stamp_ns(msg), m.cmd_values(msg, msgtype)
+            return m.stamp_ns(msg), m.imu_values(msg)
+
+        fast: Callable[[bytes, bool], Any] | None = None
+        if role == "odom" and msgtype == m.ODOMETRY:
+            fast = m.fast_odometry
+        elif role == "image" and msgtype == m.COMPRESSED_IMAGE:
+            fast = m.fast_compressed_image
+        if fast is None:
+            out[topic] = slow
+        else:
+
+            def decode(raw: bytes, fast: Any = fast, slow: Any = slow, ros1: bool = ros1) -> tuple[int | None, Any]:
+                return fast(raw, ros1) or slow(raw)
+
+            out[topic] = decode
+    return out
 
 
 def _frame_stream(
@@ -158,28 +187,22 @@ def _frame_stream(
 ) -> Iterator[Candidate]:
     """Stage 1 of the pipeline: container messages -> matched candidates."""
     roles = choice.role_of()
+    decoders = _decoders(container, choice)
     matcher = Matcher(options.sync, stats, roles.values())
-    types = choice.types
-    clock = options.clock
+    log_clock = options.clock == "log"
     n = 0
-    for topic, log_ns, msg in container.messages(choice.topics()):
+    for topic, log_ns, raw in container.messages(choice.topics()):
         n += 1
         if n % 256 == 0:
             tick(256)
         role = roles[topic]
-        msgtype = types[topic]
-        t = _stamp(msg, log_ns, clock)
         try:
+            stamp, value = decoders[topic](raw)
+            t = log_ns if log_clock or stamp is None else stamp
             if role == "image":
-                yield from matcher.push_image(t, log_ns, m.image_payload(msg, msgtype))
-            elif role == "odom":
-                yield from matcher.push("odom", t, log_ns, m.odometry_values(msg))
-            elif role == "gps":
-                yield from matcher.push("gps", t, log_ns, m.gps_values(msg))
-            elif role == "cmd":
-                yield from matcher.push("cmd", t, log_ns, m.cmd_values(msg, msgtype))
+                yield from matcher.push_image(t, log_ns, value)
             else:
-                yield from matcher.push("imu", t, log_ns, m.imu_values(msg))
+                yield from matcher.push(role, t, log_ns, value)
         except RevindError as err:
             if err.path is None:
                 err = type(err)(err.problem, path=container.path, field=err.field or topic, hint=err.hint)
@@ -217,6 +240,38 @@ def _nan_cols(rows: list[tuple[float, ...] | None], width: int) -> np.ndarray:
     return out
 
 
+def _binary(blobs: list[bytes]) -> pa.Array:
+    """A binary array from one joined buffer (one copy; appending blob by blob re-grows the buffer)."""
+    sizes = [len(b) for b in blobs]
+    if sum(sizes) >= 2**31:  # beyond 32-bit offsets: let pyarrow chunk it
+        return pa.chunked_array([pa.array(blobs[: len(blobs) // 2], pa.binary()), _binary(blobs[len(blobs) // 2 :])])
+    offsets = np.zeros(len(blobs) + 1, np.int32)
+    np.cumsum(sizes, out=offsets[1:])
+    return pa.Array.from_buffers(pa.binary(), len(blobs), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(blobs))])
+
+
+def pack_jpegs(block: list[Candidate]) -> None:
+    """Move the JPEGs of ``block`` into one Arrow array held by its first frame."""
+    block[0].jpeg_block = _binary([f.jpeg for f in block])  # type: ignore[misc]
+    for f in block:
+        f.jpeg = None
+
+
+def _image_column(frames: list[Candidate]) -> pa.ChunkedArray:
+    chunks: list[pa.Array] = []
+    loose: list[bytes] = []
+    for f in frames:
+        if f.jpeg_block is not None:
+            chunks.append(f.jpeg_block)
+        elif f.jpeg is not None:
+            loose.append(f.jpeg)
+    if loose:
+        chunks.append(_binary(loose))
+    if sum(len(c) for c in chunks) != len(frames):
+        raise AssertionError("packed JPEG blocks do not cover the trajectory")
+    return pa.chunked_array(chunks, pa.binary())
+
+
 def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
     return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
@@ -238,7 +293,7 @@ def segment_table(
         "traj_id": pa.array([traj_id] * n, pa.string()),
         "step": pa.array(np.arange(n, dtype=np.int32)),
         "timestamp": pa.array(np.array([f.stamp for f in frames], np.int64) / NS, pa.float64()),
-        "image": pa.array([f.jpeg for f in frames], pa.binary()),
+        "image": _image_column(frames),
         "lat": pa.array(lat),
         "lon": pa.array(lon),
         "x": pa.array(x),
@@ -292,13 +347,15 @@ def convert_one(
         cfg = options.sync
         candidates = _frame_stream(container, choice, options, stats, bar.update)
         selected = select_frames(split_on_gaps(candidates, cfg.max_gap_s, stats), cfg, stats)
-        pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats)
+        pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats, pack_jpegs)
         for frames in pipeline:
             traj_id = f"{stem}_s{report.trajectories:04d}"
             table, summary = segment_table(frames, traj_id, path.name, options)
-            sink(table, summary)
             report.trajectories += 1
             report.frames += len(frames)
+            frames.clear()
+            sink(table, summary)
+            del table, frames  # before the next trajectory accumulates
         bar.close()
         report.fallback_used = container.fallback_used
         for t in choice.topics():

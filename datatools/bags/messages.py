@@ -7,6 +7,7 @@ the rate or spacing rule skips are never encoded.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,7 +52,7 @@ class ImagePayload:
 
     kind: str
     """'jpeg' (passes through byte-exact), 'png' (re-encoded) or 'raw' (sensor_msgs/Image)."""
-    data: bytes | np.ndarray
+    data: bytes | memoryview | np.ndarray
     encoding: str = ""
     width: int = 0
     height: int = 0
@@ -59,9 +60,10 @@ class ImagePayload:
 
     @property
     def nbytes(self) -> int:
-        return len(self.data) if isinstance(self.data, bytes) else int(self.data.nbytes)
+        return int(self.data.nbytes) if not isinstance(self.data, bytes) else len(self.data)
 
-    def jpeg(self, quality: int) -> bytes:
+    def jpeg(self, quality: int) -> bytes | memoryview:
+        """The JPEG (a view into the recorded message for JPEG CompressedImage: no copy until packed)."""
         if self.kind == "jpeg":
             return self.data  # type: ignore[return-value]
         if self.kind == "png":
@@ -150,3 +152,80 @@ def imu_values(msg: Any) -> tuple[float, ...]:
     g = msg.angular_velocity
     a = msg.linear_acceleration
     return (float(g.x), float(g.y), float(g.z), float(a.x), float(a.y), float(a.z))
+
+
+# ------------------------------------------------------------------------------- hot-path parsers
+#
+# Odometry (50-100 Hz) and CompressedImage dominate a bag. Their layouts are fixed, so the few fields the
+# converter needs are read with struct at computed offsets instead of building message objects. Each parser
+# returns None for anything it does not recognise (big-endian CDR, a length that does not add up), and the
+# caller then deserialises with rosbags. Tests check both against rosbags on ROS1 and CDR messages.
+
+_U32 = struct.Struct("<I")
+_STAMP1 = struct.Struct("<II")  # ROS1 time: uint32 sec, uint32 nsec (after uint32 seq)
+_STAMP2 = struct.Struct("<iI")  # ROS2 time: int32 sec, uint32 nanosec
+_POSE = struct.Struct("<7d")
+_D = struct.Struct("<d")
+_CDR_LE = (b"\x00\x01", b"\x00\x03")
+_COVARIANCE = 36 * 8
+
+
+def _ros1_string_end(raw: bytes, pos: int) -> int:
+    return pos + 4 + _U32.unpack_from(raw, pos)[0]
+
+
+def _cdr_string_end(raw: bytes, pos: int) -> int:
+    """End of a CDR string at ``pos`` (offsets relative to the payload after the 4-byte header)."""
+    pos = (pos + 3) & ~3
+    return pos + 4 + _U32.unpack_from(raw, 4 + pos)[0]
+
+
+def fast_odometry(raw: bytes, ros1: bool) -> tuple[int, tuple[float, ...]] | None:
+    """(header stamp ns, ODOM_FIELDS values) of a serialised nav_msgs/Odometry, or None."""
+    try:
+        if ros1:
+            sec, nsec = _STAMP1.unpack_from(raw, 4)
+            pos = _ros1_string_end(raw, _ros1_string_end(raw, 12))
+            base, end_slack = 0, 0
+        else:
+            if raw[:2] not in _CDR_LE:
+                return None
+            sec, nsec = _STAMP2.unpack_from(raw, 4)
+            pos = _cdr_string_end(raw, _cdr_string_end(raw, 8))
+            pos = (pos + 7) & ~7
+            base, end_slack = 4, 8
+        px, py, _pz, qx, qy, qz, qw = _POSE.unpack_from(raw, base + pos)
+        twist = base + pos + 56 + _COVARIANCE
+        vx = _D.unpack_from(raw, twist)[0]
+        wz = _D.unpack_from(raw, twist + 40)[0]
+        end = twist + 48 + _COVARIANCE
+        if not end <= len(raw) <= end + end_slack:
+            return None
+    except (struct.error, IndexError):
+        return None
+    return sec * 1_000_000_000 + nsec, (px, py, yaw_from_quaternion(qx, qy, qz, qw), vx, wz)
+
+
+def fast_compressed_image(raw: bytes, ros1: bool) -> tuple[int, ImagePayload] | None:
+    """(header stamp ns, payload) of a serialised sensor_msgs/CompressedImage, or None (not JPEG, unparsable)."""
+    try:
+        if ros1:
+            sec, nsec = _STAMP1.unpack_from(raw, 4)
+            pos = _ros1_string_end(raw, _ros1_string_end(raw, 12))
+            start = pos + 4
+            end_slack = 0
+        else:
+            if raw[:2] not in _CDR_LE:
+                return None
+            sec, nsec = _STAMP2.unpack_from(raw, 4)
+            pos = (_cdr_string_end(raw, _cdr_string_end(raw, 8)) + 3) & ~3
+            pos += 4  # the payload offset of the header
+            start = pos + 4
+            end_slack = 3
+        count = _U32.unpack_from(raw, pos)[0]
+        end = start + count
+        if not end <= len(raw) <= end + end_slack or raw[start : start + 2] != images.JPEG_SOI:
+            return None
+    except (struct.error, IndexError):
+        return None
+    return sec * 1_000_000_000 + nsec, ImagePayload("jpeg", memoryview(raw)[start:end])

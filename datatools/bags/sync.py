@@ -29,8 +29,9 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 from datatools.bags.errors import SyncError
 from datatools.bags.messages import ImagePayload
@@ -107,7 +108,9 @@ class Candidate:
     cmd: tuple[float, ...] | None = None
     imu: tuple[float, ...] | None = None
     new_segment: bool = False
-    jpeg: bytes | None = None
+    jpeg: bytes | memoryview | None = None
+    jpeg_block: Any = None
+    """Set on the first frame of a packed block: the JPEGs of the block's frames (see :func:`segments`)."""
 
 
 class Stream:
@@ -181,6 +184,9 @@ class Matcher:
         self.pending_bytes = 0
         self.last_image_stamp: int | None = None
         self.log_now = 0
+        self.blocker: str | None = None
+        margins = {"cmd": 0, "gps": self.gps_tol}
+        self.horizons = [(r, s, margins.get(r, self.tol)) for r, s in self.streams.items()]
 
     def push_image(self, stamp: int, log_ns: int, payload: ImagePayload) -> Iterator[Candidate]:
         self.stats.images += 1
@@ -204,25 +210,31 @@ class Matcher:
     def push(self, role: str, stamp: int, log_ns: int, values: tuple[float, ...]) -> Iterator[Candidate]:
         self.log_now = max(self.log_now, log_ns)
         self.streams[role].append(stamp, log_ns, values)
-        yield from self._resolve()
+        # Only the stream that held the oldest image back can release it now (staleness is rechecked on
+        # every image, which also bounds the window).
+        if self.pending and (self.blocker is None or self.blocker == role):
+            yield from self._resolve()
 
     def finish(self) -> Iterator[Candidate]:
         for s in self.streams.values():
             s.finished = True
         yield from self._resolve()
 
-    def _ready(self, t: int) -> bool:
+    def _blocking(self, t: int) -> str | None:
+        """The stream that has not passed image time ``t`` yet, or None when the image can be matched."""
         cfg = self.config
         if len(self.pending) > cfg.max_pending_images or self.pending_bytes > cfg.max_pending_bytes:
-            return True
-        for role, s in self.streams.items():
-            horizon = t if role == "cmd" else t + (self.gps_tol if role == "gps" else self.tol)
-            if not s.passed(horizon, self.log_now, self.stale):
-                return False
-        return True
+            return None
+        for role, s, margin in self.horizons:
+            if not s.passed(t + margin, self.log_now, self.stale):
+                return role
+        return None
 
     def _resolve(self) -> Iterator[Candidate]:
-        while self.pending and self._ready(self.pending[0][0]):
+        while self.pending:
+            self.blocker = self._blocking(self.pending[0][0])
+            if self.blocker is not None:
+                return
             stamp, log_ns, payload = self.pending.popleft()
             self.pending_bytes -= payload.nbytes
             cand = self._match(stamp, log_ns, payload)
@@ -363,8 +375,18 @@ def split_on_stops(frames: Iterable[Candidate], config: SyncConfig, stats: SyncS
     yield from release(False)
 
 
-def segments(frames: Iterable[Candidate], config: SyncConfig, stats: SyncStats) -> Iterator[list[Candidate]]:
-    """Stage 5: group frames into trajectories of ``min_frames``..``max_frames`` frames."""
+def segments(
+    frames: Iterable[Candidate],
+    config: SyncConfig,
+    stats: SyncStats,
+    pack: Callable[[list[Candidate]], None] | None = None,
+    pack_every: int = 64,
+) -> Iterator[list[Candidate]]:
+    """Stage 5: group frames into trajectories of ``min_frames``..``max_frames`` frames.
+
+    ``pack`` is called on each full block of ``pack_every`` frames as a trajectory grows (the converter
+    moves their JPEGs out of Python objects into one Arrow block, so a held trajectory costs its bytes once).
+    """
     current: list[Candidate] = []
 
     def close() -> Iterator[list[Candidate]]:
@@ -379,6 +401,8 @@ def segments(frames: Iterable[Candidate], config: SyncConfig, stats: SyncStats) 
         if f.new_segment:
             yield from close()
         current.append(f)
+        if pack is not None and len(current) % pack_every == 0:
+            pack(current[-pack_every:])
         if len(current) >= config.max_frames:
             stats.splits_max_frames += 1
             yield from close()

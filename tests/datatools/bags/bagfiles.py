@@ -98,21 +98,15 @@ def make_drive(
     dt_fine = 0.001
     steps = int(round(duration_s / dt_fine)) + 1
     # integrate the pose on a fine grid so every stream samples one trajectory
-    xs = np.zeros(steps)
-    ys = np.zeros(steps)
-    yaws = np.zeros(steps)
-    v = np.zeros(steps)
-    w = np.zeros(steps)
-    for k in range(steps):
-        t = k * dt_fine
-        moving = not inside(t, stops)
-        v[k] = speed if moving else 0.0
-        w[k] = turn if moving else 0.0
-        if k == 0:
-            continue
-        yaws[k] = yaws[k - 1] + w[k] * dt_fine
-        xs[k] = xs[k - 1] + v[k] * math.cos(yaws[k]) * dt_fine
-        ys[k] = ys[k - 1] + v[k] * math.sin(yaws[k]) * dt_fine
+    t_fine = np.arange(steps) * dt_fine
+    moving = np.ones(steps, bool)
+    for a, b in stops:
+        moving &= ~((t_fine >= a) & (t_fine < b))
+    v = np.where(moving, speed, 0.0)
+    w = np.where(moving, turn, 0.0)
+    yaws = np.concatenate([[0.0], np.cumsum(w[1:] * dt_fine)])
+    xs = np.concatenate([[0.0], np.cumsum(v[1:] * np.cos(yaws[1:]) * dt_fine)])
+    ys = np.concatenate([[0.0], np.cumsum(v[1:] * np.sin(yaws[1:]) * dt_fine)])
     rotation = 0.7  # odometry frame -> ENU
     east = xs * math.cos(rotation) - ys * math.sin(rotation)
     north = xs * math.sin(rotation) + ys * math.cos(rotation)

@@ -107,7 +107,7 @@ def test_ros1_mcap_is_valid_for_mcap_ros1_support(bags):
         assert reader.get_header().profile == "ros1"
         decoded = [msg for _s, _c, _m, msg in reader.iter_decoded_messages(topics=[ODOM_TOPIC])]
     with open_container(bags["mcap-ros1"]) as c:
-        ours = [msg for _t, _l, msg in c.messages([ODOM_TOPIC])]
+        ours = [msg for _t, _l, msg in c.decoded([ODOM_TOPIC])]
     assert len(decoded) == len(ours) > 0
     assert [d.pose.pose.position.x for d in decoded] == [o.pose.pose.position.x for o in ours]
 

@@ -143,10 +143,42 @@ def test_unsupported_raw_encoding_is_one_clear_error(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_jpeg_bytes_are_byte_exact(tmp_path):
-    drive = make_drive(1.0)
+def test_jpeg_bytes_are_byte_exact_and_in_order(tmp_path):
+    from datatools.bags.sync import SyncConfig
+
+    drive = make_drive(15.0)  # 151 images: more than two packed blocks of 64 plus loose ones
     src = write_bag(drive, bag_path(tmp_path, "mcap-ros2"), "mcap-ros2")
-    convert_bags([src], tmp_path / "out", BagOptions(jpeg_quality=10), progress=False)
-    ours = set(Dataset(tmp_path / "out").read_images(range(3)))
-    recorded = {m.fields["data"] for m in drive.messages if m.topic == IMAGE_TOPIC}
-    assert ours <= recorded
+    options = BagOptions(sync=SyncConfig(rate_hz=0, max_frames=140), jpeg_quality=10)
+    convert_bags([src], tmp_path / "out", options, progress=False)
+    ds = Dataset(tmp_path / "out")
+    recorded = [m.fields["data"] for m in drive.messages if m.topic == IMAGE_TOPIC]
+    assert ds.read_images(range(ds.num_frames)) == recorded
+    assert ds.read_columns(["traj_id"]).column("traj_id").to_pylist().count("drive_s0000") == 140
+
+
+@pytest.mark.parametrize("ros1", [True, False])
+@pytest.mark.parametrize("frame", ["", "o", "odom", "base_link_12345"])
+def test_fast_parsers_agree_with_rosbags(ros1, frame):
+    from datatools.bags import messages as m
+    from tests.datatools.bags.bagfiles import _build, _typestores
+
+    ts = _typestores()[0 if ros1 else 1]
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    de = ts.deserialize_ros1 if ros1 else ts.deserialize_cdr
+    stamp = 1_650_000_123 * 10**9 + 456_789_012
+    header = {"stamp": stamp, "frame_id": frame}
+    odom = Msg("/o", m.ODOMETRY, 0, {"header": header, "x": 1.5, "y": -2.25, "yaw": 2.5, "v": 0.75, "w": -0.3})
+    raw = bytes(ser(_build(ts, odom, ros1), m.ODOMETRY))
+    fast = m.fast_odometry(raw, ros1)
+    slow = de(raw, m.ODOMETRY)
+    assert fast == (m.stamp_ns(slow), m.odometry_values(slow))
+    assert fast[0] == stamp
+    for fmt in ("", "jpeg", "rgb8; jpeg compressed bgr8"):
+        img = Msg("/i", m.COMPRESSED_IMAGE, 0, {"header": header, "format": fmt, "data": sample_jpeg(3)})
+        raw = bytes(ser(_build(ts, img, ros1), m.COMPRESSED_IMAGE))
+        got = m.fast_compressed_image(raw, ros1)
+        assert got is not None and got[0] == stamp and got[1].jpeg(90) == sample_jpeg(3)
+    # what the fast path does not know goes to rosbags
+    assert m.fast_odometry(raw[:40], ros1) is None
+    png = Msg("/i", m.COMPRESSED_IMAGE, 0, {"header": header, "format": "png", "data": b"\x89PNG\r\n\x1a\nxx"})
+    assert m.fast_compressed_image(bytes(ser(_build(ts, png, ros1), m.COMPRESSED_IMAGE)), ros1) is None
