@@ -305,6 +305,68 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def planned_route_truth(
+    planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str]
+) -> list[dict[str, Any]]:
+    """Open loop: the true grass and sun fractions of each reward's planned route (its waypoint polyline)."""
+    from datatools.synth.oracle import path_stats
+
+    g = planner.graph
+    rows: list[dict[str, Any]] = []
+    for a, b in pairs:
+        straight = math.hypot(g.east[a] - g.east[b], g.north[a] - g.north[b])
+        for reward in rewards:
+            row: dict[str, Any] = {"start_node": a, "goal_node": b, "reward": reward, "straight_line_m": straight}
+            try:
+                plan = planner.plan((g.lat[a], g.lon[a]), (g.lat[b], g.lon[b]), reward=reward)
+            except QueryError as err:
+                rows.append({**row, "planned": False, "error": err.one_line()})
+                continue
+            xy = world.latlon_to_world(np.array([[w.lat, w.lon] for w in plan.waypoints]))
+            length, grass, sunny = path_stats(world, xy)
+            rows.append(
+                {
+                    **row,
+                    "planned": True,
+                    "route_length_m": length,
+                    "grass_fraction": min(grass, 1.0),
+                    "sun_fraction": min(sunny, 1.0),
+                    "total_cost": plan.total_cost,
+                    "nodes": len(plan.node_path),
+                }
+            )
+    return rows
+
+
+def compare_routes(rows: list[dict[str, Any]], baseline: str = DISTANCE_GRAPH) -> dict[str, Any]:
+    """Per reward: mean true fractions, and the mean gain over the baseline's route on the same pairs."""
+    by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        if r.get("planned"):
+            by_pair.setdefault((r["start_node"], r["goal_node"]), {})[r["reward"]] = r
+    out: dict[str, Any] = {}
+    for reward in sorted({r["reward"] for r in rows}):
+        both = [p for p in by_pair.values() if reward in p and baseline in p]
+        mine = [p[reward] for p in by_pair.values() if reward in p]
+        out[reward] = {
+            "pairs": len(mine),
+            "mean_grass_fraction": float(np.mean([m["grass_fraction"] for m in mine])) if mine else None,
+            "mean_sun_fraction": float(np.mean([m["sun_fraction"] for m in mine])) if mine else None,
+            "mean_length_m": float(np.mean([m["route_length_m"] for m in mine])) if mine else None,
+            f"grass_gain_over_{baseline}": float(
+                np.mean([p[reward]["grass_fraction"] - p[baseline]["grass_fraction"] for p in both])
+            )
+            if both
+            else None,
+            f"sun_gain_over_{baseline}": float(
+                np.mean([p[reward]["sun_fraction"] - p[baseline]["sun_fraction"] for p in both])
+            )
+            if both
+            else None,
+        }
+    return out
+
+
 # ----------------------------------------------------------------------------------------- command
 
 
@@ -313,6 +375,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", required=True, metavar="WORLD", help="the held-out synthetic world (World.load)")
     parser.add_argument("--reward", nargs="+", default=None, help="rewards to drive under (default: all)")
     parser.add_argument("--pairs", type=int, default=12, help="start/goal pairs, spread over the distance bins")
+    parser.add_argument(
+        "--bins", default="0,50,150,500", help="distance bin edges in metres for the pairs (default 0,50,150,500)"
+    )
+    parser.add_argument(
+        "--plans-only",
+        action="store_true",
+        help="open loop: score each reward's planned route by the world's true grass/sun instead of driving it",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--render-size", default="128x96", help="camera image size WxH (the run resizes it)")
     parser.add_argument("--horizon", type=int, default=NavConfig.horizon_steps, help="H: steps between replans")
@@ -341,7 +411,15 @@ def navigate_command(args: argparse.Namespace) -> int:
     planner = Planner(graph, model)
     rewards = args.reward or graph.rewards
     rng = np.random.default_rng(args.seed)
-    pairs = sample_pairs(planner, args.pairs, rng)
+    try:
+        edges = [float(v) for v in args.bins.split(",")]
+    except ValueError as err:
+        raise GraphError(f"expected comma-separated metres, got {args.bins!r}", field="--bins") from err
+    if len(edges) < 2 or edges != sorted(edges):
+        raise GraphError(f"bin edges must be increasing, got {args.bins!r}", field="--bins")
+    pairs = sample_pairs(planner, args.pairs, rng, tuple(zip(edges[:-1], edges[1:], strict=True)))
+    if args.plans_only:
+        return _plans_only(planner, world, pairs, rewards, out, args.json)
     config = NavConfig(horizon_steps=args.horizon, goal_radius_m=args.goal_radius)
     lines: list[str] = []
     results: list[dict[str, Any]] = []
@@ -369,6 +447,28 @@ def navigate_command(args: argparse.Namespace) -> int:
             print(
                 f"{reward:<12} success {s['success_rate']:.2f} ({bins}); grass {s['mean_grass_fraction']:.2f}, "
                 f"sun {s['mean_sun_fraction']:.2f}"
+            )
+        print(f"wrote {out}")
+    return 0
+
+
+def _plans_only(
+    planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str], out: Path, as_json: bool
+) -> int:
+    from datatools.atomic import atomic_write_bytes
+
+    rows = planned_route_truth(planner, world, pairs, rewards)
+    atomic_write_bytes(out, ("\n".join(json.dumps(r) for r in rows) + "\n").encode())
+    summary = compare_routes(rows)
+    if as_json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for reward, s in summary.items():
+            gain_g, gain_s = s.get(f"grass_gain_over_{DISTANCE_GRAPH}"), s.get(f"sun_gain_over_{DISTANCE_GRAPH}")
+            gains = "" if gain_g is None else f"; vs {DISTANCE_GRAPH}: grass {gain_g:+.2f}, sun {gain_s:+.2f}"
+            print(
+                f"{reward:<12} {s['pairs']} routes, mean {s['mean_length_m']:.0f} m, grass "
+                f"{s['mean_grass_fraction']:.2f}, sun {s['mean_sun_fraction']:.2f}{gains}"
             )
         print(f"wrote {out}")
     return 0

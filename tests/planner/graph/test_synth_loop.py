@@ -140,3 +140,30 @@ def test_revind_navigate_writes_per_episode_results(world_and_graph, tmp_path: P
     assert summary["distance"]["episodes"] == 2
     assert set(summary["distance"]["bins"]) == {"0-50 m", "50-150 m", "150-500 m"}
     assert revind_cli.main(argv) == 1  # output exists
+
+
+def test_revind_navigate_plans_only_scores_planned_routes(world_and_graph, tmp_path: Path, monkeypatch, capsys) -> None:
+    import json
+
+    from planner import cli as revind_cli
+    from planner.graph import search
+
+    world, planner, run = world_and_graph
+    world_file = tmp_path / "world.npz"
+    world.save(world_file)
+    monkeypatch.setattr(search, "load_model_for", lambda graph: run)
+    out = tmp_path / "routes.jsonl"
+    argv = ["navigate", str(planner.graph.path), "--world", str(world_file), "--plans-only", "--pairs", "6"]
+    argv += ["--bins", "10,40,90", "-o", str(out), "--json"]
+    assert revind_cli.main(argv) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert {r["reward"] for r in rows} == {"grass", "distance"} and len(rows) == 12
+    summary = json.loads(capsys.readouterr().out)
+    planned = [r for r in rows if r["planned"]]
+    assert planned and all(0 <= r["grass_fraction"] <= 1 and r["route_length_m"] > 0 for r in planned)
+    by_pair = {}
+    for r in planned:
+        by_pair.setdefault((r["start_node"], r["goal_node"]), {})[r["reward"]] = r
+    both = [p for p in by_pair.values() if len(p) == 2]
+    gain = np.mean([p["grass"]["grass_fraction"] - p["distance"]["grass_fraction"] for p in both])
+    assert summary["grass"]["grass_gain_over_distance"] == pytest.approx(gain)
