@@ -149,7 +149,7 @@ def edge_cost_per_step(graph: Graph, reward: str) -> tuple[np.ndarray, np.ndarra
 def log_graph(rec: rr.RecordingStream, graph: Graph, key: str, rewards: Sequence[str]) -> dict[str, int]:
     """Nodes on the map and per reward: the topology (graph view) and the edges coloured by cost."""
     lat, lon = graph.lat, graph.lon
-    ids = [str(i) for i in range(graph.num_nodes)]
+    ids = np.arange(graph.num_nodes).astype(str)  # numpy arrays take rerun's fast conversion paths
     rec.log(
         f"map/{key}/nodes",
         rr.GeoPoints(lat_lon=np.column_stack([lat, lon]), radii=-3.0, colors=[(240, 240, 240, 255)]),
@@ -161,16 +161,13 @@ def log_graph(rec: rr.RecordingStream, graph: Graph, key: str, rewards: Sequence
         src, dst, per_step = edge_cost_per_step(graph, reward)
         part = entity_part(reward)
         rec.log(f"graph/{key}/{part}", rr.GraphNodes(ids, positions=positions, radii=1.0), static=True)
-        rec.log(
-            f"graph/{key}/{part}",
-            rr.GraphEdges([(ids[a], ids[b]) for a, b in zip(src, dst, strict=True)], graph_type="directed"),
-            static=True,
-        )
+        pairs = np.column_stack([ids[src], ids[dst]])
+        rec.log(f"graph/{key}/{part}", rr.GraphEdges(pairs, graph_type="directed"), static=True)
         lo, hi = (float(np.min(per_step)), float(np.max(per_step))) if len(per_step) else (0.0, 1.0)
         if hi - lo <= 1e-6 * max(abs(hi), 1.0):  # one cost per step (the distance graph): one colour
             per_step, lo, hi = np.full(len(per_step), 0.5), 0.0, 1.0
-        strips = [np.array([[lat[a], lon[a]], [lat[b], lon[b]]]) for a, b in zip(src, dst, strict=True)]
-        if strips:
+        strips = np.stack([np.column_stack([lat[src], lon[src]]), np.column_stack([lat[dst], lon[dst]])], axis=1)
+        if len(strips):
             rec.log(
                 f"map/{key}/{part}/edges",
                 rr.GeoLineStrings(lat_lon=strips, colors=colormap(per_step, lo, hi), radii=-1.5),
