@@ -144,10 +144,17 @@ class RosbagsContainer(Container):
         self._msgtypes: dict[str, str] = {}
 
     def open(self) -> None:
-        from rosbags.highlevel import AnyReader
+        from rosbags.highlevel import AnyReader, AnyReaderError
 
-        self._reader = AnyReader([self.path], default_typestore=_default_typestore(self.path.suffix == ".bag"))
-        self._reader.open()
+        # Bags carry their message definitions; the default store (slow to import) is for those that do not.
+        self._reader = AnyReader([self.path])
+        try:
+            self._reader.open()
+        except AnyReaderError as err:
+            if "no type definitions" not in str(err):
+                raise
+            self._reader = AnyReader([self.path], default_typestore=_default_typestore(self.path.suffix == ".bag"))
+            self._reader.open()
         self._msgtypes = {c.topic: c.msgtype for c in self._reader.connections}
 
     def close(self) -> None:

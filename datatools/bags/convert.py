@@ -162,11 +162,12 @@ def _decoders(container: Container, choice: TopicChoice) -> dict[str, Callable[[
                 return m.stamp_ns(msg), m.cmd_values(msg, msgtype)
             return m.stamp_ns(msg), m.imu_values(msg)
 
-        fast: Callable[[bytes, bool], Any] | None = None
-        if role == "odom" and msgtype == m.ODOMETRY:
-            fast = m.fast_odometry
-        elif role == "image" and msgtype == m.COMPRESSED_IMAGE:
-            fast = m.fast_compressed_image
+        fast: Callable[[bytes, bool], Any] | None = {
+            ("odom", m.ODOMETRY): m.fast_odometry,
+            ("image", m.COMPRESSED_IMAGE): m.fast_compressed_image,
+            ("gps", m.NAVSATFIX): m.fast_navsatfix,
+            ("cmd", m.TWIST): m.fast_twist,
+        }.get((role, msgtype))
         if fast is None:
             out[topic] = slow
         else:

@@ -229,3 +229,49 @@ def fast_compressed_image(raw: bytes, ros1: bool) -> tuple[int, ImagePayload] | 
     except (struct.error, IndexError):
         return None
     return sec * 1_000_000_000 + nsec, ImagePayload("jpeg", memoryview(raw)[start:end])
+
+
+_TWIST = struct.Struct("<6d")
+_NAVSAT1 = struct.Struct("<bH3d")  # ROS1: packed int8 status, uint16 service, lat, lon, alt
+
+
+def fast_twist(raw: bytes, ros1: bool) -> tuple[None, tuple[float, ...]] | None:
+    """(None, CMD_FIELDS values) of a serialised geometry_msgs/Twist (it has no header), or None."""
+    if ros1:
+        if len(raw) != 48:
+            return None
+        vx, _vy, _vz, _wx, _wy, wz = _TWIST.unpack_from(raw, 0)
+    else:
+        if raw[:2] not in _CDR_LE or not 52 <= len(raw) <= 56:
+            return None
+        vx, _vy, _vz, _wx, _wy, wz = _TWIST.unpack_from(raw, 4)
+    return None, (vx, wz)
+
+
+def fast_navsatfix(raw: bytes, ros1: bool) -> tuple[int, tuple[float, ...]] | None:
+    """(header stamp ns, GPS_FIELDS values) of a serialised sensor_msgs/NavSatFix, or None."""
+    try:
+        if ros1:
+            sec, nsec = _STAMP1.unpack_from(raw, 4)
+            pos = _ros1_string_end(raw, 12)
+            status, _service, lat, lon, alt = _NAVSAT1.unpack_from(raw, pos)
+            end = pos + _NAVSAT1.size + 9 * 8 + 1
+            ok = len(raw) == end
+        else:
+            if raw[:2] not in _CDR_LE:
+                return None
+            sec, nsec = _STAMP2.unpack_from(raw, 4)
+            pos = _cdr_string_end(raw, 8)
+            status = struct.unpack_from("<b", raw, 4 + pos)[0]
+            pos = ((pos + 1 + 1) & ~1) + 2  # uint16 service, aligned to 2
+            pos = (pos + 7) & ~7
+            lat, lon, alt = struct.unpack_from("<3d", raw, 4 + pos)
+            end = 4 + pos + 24 + 9 * 8 + 1
+            ok = end <= len(raw) <= end + 7
+    except (struct.error, IndexError):
+        return None
+    if not ok:
+        return None
+    fixed = status >= 0
+    nan = math.nan
+    return sec * 1_000_000_000 + nsec, (lat, lon, alt, 1.0) if fixed else (nan, nan, nan, 0.0)

@@ -180,3 +180,17 @@ def test_folder_without_metadata_is_refused(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(BagError, match="no metadata.yaml"):
         open_container(tmp_path / "empty")
+
+
+def test_bag_without_message_definitions_uses_the_default_types(bags, tmp_path):
+    import sqlite3
+
+    db3 = tmp_path / "x" / "drive.db3"
+    db3.parent.mkdir()
+    shutil.copy(next(bags["rosbag2-sqlite3"].glob("*.db3")), db3)
+    db = sqlite3.connect(db3)
+    db.execute("DELETE FROM message_definitions")
+    db.commit()
+    db.close()
+    reference = _convert(bags["rosbag2-sqlite3"], tmp_path / "ref")
+    assert _convert(db3, tmp_path / "out").fingerprint == reference.fingerprint

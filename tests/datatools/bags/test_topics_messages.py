@@ -178,6 +178,15 @@ def test_fast_parsers_agree_with_rosbags(ros1, frame):
         raw = bytes(ser(_build(ts, img, ros1), m.COMPRESSED_IMAGE))
         got = m.fast_compressed_image(raw, ros1)
         assert got is not None and got[0] == stamp and got[1].jpeg(90) == sample_jpeg(3)
+    for status in (0, -1, 2):
+        gps = Msg("/g", m.NAVSATFIX, 0, {"header": header, "status": status, "lat": 37.5, "lon": -122.25, "alt": 12.5})
+        raw = bytes(ser(_build(ts, gps, ros1), m.NAVSATFIX))
+        fast, slow = m.fast_navsatfix(raw, ros1), de(raw, m.NAVSATFIX)
+        assert fast is not None and fast[0] == stamp
+        assert np.array_equal(fast[1], m.gps_values(slow), equal_nan=True)
+    cmd = Msg("/c", m.TWIST, 0, {"v": 0.4, "w": -0.2})
+    raw = bytes(ser(_build(ts, cmd, ros1), m.TWIST))
+    assert m.fast_twist(raw, ros1) == (None, m.cmd_values(de(raw, m.TWIST), m.TWIST))
     # what the fast path does not know goes to rosbags
     assert m.fast_odometry(raw[:40], ros1) is None
     png = Msg("/i", m.COMPRESSED_IMAGE, 0, {"header": header, "format": "png", "data": b"\x89PNG\r\n\x1a\nxx"})
