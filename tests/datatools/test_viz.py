@@ -175,6 +175,15 @@ def test_ground_truth_is_joined_by_traj_and_step(sample: Dataset, tmp_path: Path
     assert rec["/ground_truth/sunny"].flat(SCALARS) == (np.flatnonzero(keep) % 2 == 0).astype(float).tolist()
     assert "/ground_truth/note" not in rec
 
+    # keyed by the source file instead (the synthetic world names its HDF5 episodes)
+    src = sample.read_columns(["source_file"]).column("source_file").to_pylist()
+    by_file = gt.drop_columns(["traj_id"]).append_column("source_file", pa.array([src[i] for i in rows]))
+    pq.write_table(by_file, tmp_path / "by_file.parquet")
+    log_dataset(sample, tmp_path / "by_file.rrd", every=0, ground_truth=tmp_path / "by_file.parquet")
+    again = read_recording(tmp_path / "by_file.rrd")["/ground_truth/grass_fraction"]
+    assert again.timelines[FRAME_TIMELINE] == np.flatnonzero(keep).tolist()
+    np.testing.assert_allclose(again.flat(SCALARS), grass[keep])
+
     other = tmp_path / "other.parquet"
     pq.write_table(pa.table({"traj_id": ["nope"], "step": pa.array([0], pa.int32()), "g": [1.0]}), other)
     with pytest.raises(InputError, match="no row matches"):
