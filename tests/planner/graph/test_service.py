@@ -157,21 +157,30 @@ def test_graceful_shutdown_finishes_the_request_in_flight(planners) -> None:
 def test_openapi_fuzzing_finds_no_server_error(server: str) -> None:
     import schemathesis
     from hypothesis import HealthCheck, given, settings
+    from hypothesis.errors import Unsatisfiable
 
     schema = schemathesis.openapi.from_url(server + "/openapi.json")
     ops = [op.ok() for op in schema.get_all_operations()]
     assert {op.path for op in ops} == {"/health", "/graphs", "/graphs/{name}", "/plan"}
     errors: list[str] = []
+    statuses: set[int] = set()
     for op in ops:
+        for mode in schemathesis.GenerationMode:  # valid inputs, and inputs that break the schema
 
-        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-        @given(case=op.as_strategy())
-        def fuzz(case) -> None:
-            response = case.call(base_url=server)
-            if response.status_code >= 500:
-                errors.append(f"{case.method} {case.path} -> {response.status_code}: {response.text[:200]}")
+            @settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+            @given(case=op.as_strategy(generation_mode=mode))
+            def fuzz(case) -> None:
+                response = case.call(base_url=server)
+                statuses.add(response.status_code)
+                if response.status_code >= 500:
+                    errors.append(f"{case.method} {case.path} -> {response.status_code}: {response.text[:200]}")
 
-        fuzz()
+            try:
+                fuzz()
+            except Unsatisfiable:
+                # GET operations take nothing or one string path parameter: there is no invalid input to make
+                assert mode == schemathesis.GenerationMode.NEGATIVE and op.method.upper() == "GET"
+    assert {200, 404, 422} <= statuses  # the fuzzing reached answers and refusals
     assert not errors, errors[:5]
 
 
