@@ -24,6 +24,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -40,6 +41,8 @@ from labelers.errors import ClassifierError, LabelSetError
 from labelers.frames import FrameIndex
 
 MODEL_FILE = "classifier.pt"
+VERSION = 1
+"""Part of every classifier set's parameters: bump it when a change alters the model or its output."""
 
 
 @dataclass(frozen=True)
@@ -274,6 +277,7 @@ def run_classifier(
     target = dataset.read_column_set("labels", train_on, ["value"]).column("value").to_numpy()
     params = {
         "labeler": "classifier",
+        "version": VERSION,
         "name": name,
         "train_on": train_on,
         "train_on_key": train_meta.get("key"),
@@ -283,7 +287,9 @@ def run_classifier(
     if writer.is_current() and not force:
         return run_column_set(dataset, "labels", name, classifier_shard, params, progress=False)
     model_path = writer.staging / MODEL_FILE
-    if model_path.is_file() and not force:
+    if force and writer.staging.exists():
+        shutil.rmtree(writer.staging)
+    if model_path.is_file():
         _, training = _load_state(model_path.read_bytes(), config.size)
     else:
         training = _train_and_stage(dataset, train_on, target, config, model_path, progress)
@@ -306,6 +312,7 @@ def run_classifier(
         progress=progress,
         desc=f"label {name}",
         start_method="spawn",
+        restart=False,  # the staging folder holds the model just trained
     )
 
 

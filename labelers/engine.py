@@ -20,6 +20,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 import os
+import shutil
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,17 +69,21 @@ def run_column_set(
     progress: bool | None = None,
     desc: str | None = None,
     start_method: str = "fork",
+    restart: bool | None = None,
 ) -> RunResult:
     """Compute and commit the column set ``kind/name`` shard by shard (see the module docstring).
 
     ``meta`` (a dict, or a function called after all shards are done) is stored in meta.json beside the
     parameters, the frames fingerprint and the creation time. ``start_method`` of the worker processes:
     ``fork`` starts in milliseconds (numpy, OpenCV and Arrow are fork-safe); use ``spawn`` for work that
-    uses torch, whose thread pools do not survive a fork.
+    uses torch, whose thread pools do not survive a fork. ``restart`` (default: ``force``) discards shards
+    staged by an interrupted run instead of resuming from them, so ``--force`` recomputes everything.
     """
     writer = dataset.column_set_writer(kind, name, params)
     if writer.is_current() and not force:
         return RunResult(writer.target, kind, name, skipped=True, meta=dataset.column_set_meta(kind, name))
+    if (force if restart is None else restart) and writer.staging.exists():
+        shutil.rmtree(writer.staging)
     done = writer.done_shards()
     todo = [i for i in range(dataset.num_shards) if i not in done]
     workers = default_workers() if workers is None else max(1, int(workers))

@@ -50,6 +50,8 @@ from datatools.errors import DatasetError
 from labelers.engine import RunResult, read_shard_rows, run_column_set
 from labelers.errors import LabelInputError
 
+VERSION = 1
+"""Part of every HSV set's parameters: bump it when a change alters labels, so old sets stop being current."""
 DECODE_MODES = ("auto", "full", "reduced")
 OUTPUTS = ("binary", "fraction")
 # The region and threshold of ReViND's detectors, as fractions of the working image.
@@ -278,7 +280,7 @@ def label_shard(dataset_path: str, shard: int, params: dict[str, Any], rows: tup
 
 def job_params(config: HsvConfig) -> dict[str, Any]:
     """The parameters an HSV label set is keyed by (and :func:`label_shard` reads)."""
-    return {"labeler": "hsv", "config": config.validate().to_params()}
+    return {"labeler": "hsv", "version": VERSION, "config": config.validate().to_params()}
 
 
 def run_hsv(

@@ -35,6 +35,8 @@ from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelInputError
 from labelers.frames import FrameIndex
 
+VERSION = 1
+"""Part of every manual set's parameters: bump it when a change alters labels."""
 INTERVAL_HEADER = ("traj_id", "start_step", "end_step", "value")
 FRAME_HEADER = ("traj_id", "step", "value")
 POSITIVE = {"yes", "true", "1", "positive", "y"}
@@ -375,6 +377,7 @@ def run_manual(
     labelled = np.isfinite(values)
     params = {
         "labeler": "manual",
+        "version": VERSION,
         "name": name,
         "source": str(Path(source).resolve()),
         "sha256": label_file.sha256,

@@ -20,6 +20,9 @@ from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelSetError, RewardSpecError
 from labelers.specs import RewardSpec, evaluate
 
+VERSION = 1
+"""Part of every reward set's parameters: bump it when a change alters rewards."""
+
 
 @dataclass(frozen=True)
 class RewardInfo:
@@ -161,7 +164,12 @@ def run_reward(
         "max": float(r.max()) if len(r) else None,
         "mean": float(r.mean()) if len(r) else None,
     }
-    params = {"kind": "reward", "spec": spec.to_json(), "labels": {n: {"key": s["key"]} for n, s in sources.items()}}
+    params = {
+        "kind": "reward",
+        "version": VERSION,
+        "spec": spec.to_json(),
+        "labels": {n: {"key": s["key"]} for n, s in sources.items()},
+    }
     meta = {
         "spec": spec.to_json(),
         "bounds": list(bounds),

@@ -138,3 +138,22 @@ def test_undecodable_frame_is_one_clear_error(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="frame at row 2 does not decode") as err:
         hsv.run_hsv(ds, "g", hsv.preset("grass"), workers=1, progress=False)
     assert err.value.field == "image"
+
+
+def test_resume_uses_staged_shards_and_force_discards_them(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    ds, truth = grass_pattern_dataset(tmp_path / "ds", num_traj=2, steps=300, max_shard_rows=512, size=(64, 48))
+    assert ds.meta.shard_rows == [512, 88]
+    config = hsv.preset("grass")
+    writer = ds.column_set_writer("labels", "g", hsv.job_params(config))
+    # What an interrupted run left: shard 0 staged (here with a marker value no detector gives).
+    writer.write_shard(0, pa.table({"value": pa.array(np.full(512, 0.5), pa.float32())}))
+    resumed = hsv.run_hsv(ds, "g", config, workers=1, progress=False)
+    assert resumed.resumed == [0] and resumed.computed == [1]
+    assert np.all(ds.read_column_set("labels", "g", shard=0).column("value").to_numpy() == 0.5)
+    writer.write_shard(0, pa.table({"value": pa.array(np.full(512, 0.5), pa.float32())}))
+    forced = hsv.run_hsv(ds, "g", config, workers=1, force=True, progress=False)
+    assert forced.resumed == [] and forced.computed == [0, 1]
+    values = ds.read_column_set("labels", "g").column("value").to_numpy()
+    np.testing.assert_array_equal(values, np.array([truth[k] for k in sorted(truth)], np.float32))
