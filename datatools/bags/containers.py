@@ -109,20 +109,15 @@ class Container(ABC):
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
         """Serialised messages of ``topics`` in log-time order; reader failures become :class:`BagError`."""
-        self.counts = {t: 0 for t in topics}
-        it = self._iter(topics)
-        while True:
-            try:
-                topic, log_ns, msg = next(it)
-            except StopIteration:
-                return
-            except BagError:
-                raise
-            except Exception as err:  # noqa: BLE001
-                done = sum(self.counts.values())
-                raise _unreadable(self.path, err, f"cannot be read after {done} messages") from err
-            self.counts[topic] += 1
-            yield topic, log_ns, msg
+        self.counts = counts = {t: 0 for t in topics}
+        try:
+            for item in self._iter(topics):
+                counts[item[0]] += 1
+                yield item
+        except BagError:
+            raise
+        except Exception as err:  # noqa: BLE001
+            raise _unreadable(self.path, err, f"cannot be read after {sum(counts.values())} messages") from err
 
 
 # ------------------------------------------------------------------------------------- rosbags based
@@ -176,8 +171,7 @@ class RosbagsContainer(Container):
         conns = self._connections(topics)
         if not conns:
             return
-        for conn, log_ns, raw in self._reader.messages(connections=conns):
-            yield conn.topic, log_ns, raw
+        yield from ((conn.topic, log_ns, raw) for conn, log_ns, raw in self._reader.messages(connections=conns))
 
     def deserialize(self, topic: str, raw: bytes) -> Any:
         return self._reader.deserialize(raw, self._msgtypes[topic])
