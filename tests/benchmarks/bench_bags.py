@@ -45,7 +45,7 @@ def camera_jpegs(count: int = 40) -> list[bytes]:
 
 
 def make_bag(images: int, container: str, jpegs: list[bytes]) -> Path:
-    suffix = ".bag" if container == "rosbag1" else ""
+    suffix = {"rosbag1": ".bag", "mcap-ros2": ".mcap", "mcap-ros1": ".mcap"}.get(container, "")
     path = WORK / f"{container}-{images}" / f"drive{suffix}"
     if path.exists():
         return path

@@ -74,6 +74,7 @@ def make_drive(
     gps_hz: float = 5.0,
     cmd_hz: float = 10.0,
     imu_hz: float = 0.0,
+    cmd_stamped: bool = False,
     speed: float = 0.5,
     turn: float = 0.1,
     image_latency_ns: int = 30_000_000,
@@ -155,7 +156,11 @@ def make_drive(
             "status": -1 if inside(t, gps_no_fix) else 0, "lat": lat[k], "lon": lon[k], "alt": 100.0 + t}))
     for t, stamp in stream(cmd_hz):
         k = at(t)
-        out.append(Msg(CMD_TOPIC, "geometry_msgs/msg/Twist", stamp, {"v": v[k], "w": w[k]}))
+        if cmd_stamped:  # stamped 40 ms after it was logged (the commanding computer's clock is ahead)
+            fields = {"header": {"stamp": stamp + 40_000_000, "frame_id": "base"}, "v": v[k], "w": w[k]}
+            out.append(Msg(CMD_TOPIC, "geometry_msgs/msg/TwistStamped", stamp, fields))
+        else:
+            out.append(Msg(CMD_TOPIC, "geometry_msgs/msg/Twist", stamp, {"v": v[k], "w": w[k]}))
     for t, stamp in stream(imu_hz):
         out.append(Msg(IMU_TOPIC, "sensor_msgs/msg/Imu", stamp + 1_000_000, {
             "header": {"stamp": stamp, "frame_id": "imu"}, "gyro": (0.0, 0.0, w[at(t)]), "acc": (0.1, 0.0, 9.81)}))
@@ -213,6 +218,9 @@ def _build(ts: Any, m: Msg, ros1: bool) -> Any:
                             altitude=f["alt"], position_covariance=np.zeros(9), position_covariance_type=0)
     if m.msgtype == "geometry_msgs/msg/Twist":
         return T[m.msgtype](linear=V3(x=f["v"], y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=f["w"]))
+    if m.msgtype == "geometry_msgs/msg/TwistStamped":
+        twist = T["geometry_msgs/msg/Twist"](linear=V3(x=f["v"], y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=f["w"]))
+        return T[m.msgtype](header=header(f["header"]), twist=twist)
     if m.msgtype == "sensor_msgs/msg/Imu":
         q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
         return T[m.msgtype](header=header(f["header"]), orientation=q, orientation_covariance=np.zeros(9),

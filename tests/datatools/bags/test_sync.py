@@ -183,3 +183,20 @@ def test_no_command_topic_gives_nan_and_a_lapsed_command_gives_zero(tmp_path):
     fresh = (t % 1.0) <= 0.5 + 1e-9
     assert np.all(f["linear_velocity"][fresh] == np.float32(0.5))
     assert np.all(f["linear_velocity"][~fresh] == 0.0)
+
+
+def test_twist_stamped_commands_and_imu(tmp_path):
+    drive = make_drive(3.0, cmd_stamped=True, imu_hz=100, stops=((1.0, 2.0),))
+    ds = convert(tmp_path, drive)
+    t = ds.read_columns(["timestamp", "linear_velocity", "angular_velocity", "imu_angular_velocity"])
+    stamps = np.array(rel(np.asarray(t.column("timestamp").to_pylist())))
+    lin = np.asarray(t.column("linear_velocity").to_pylist())
+    gyro_z = np.array([g[2] for g in t.column("imu_angular_velocity").to_pylist()])
+    # TwistStamped uses its header stamp (40 ms after logging): the latest command stamped at or before a
+    # frame at t was logged at t - 0.1 s, so the stop (1.0-2.0 s) shows in the command at 1.2..2.0 s
+    # (by recording time it would be 1.0..1.7 s)
+    # (and the frame at 0 s has no command stamped before it yet: 0, the base is not commanded)
+    moving = ((stamps > 0) & (stamps < 1.1)) | (stamps >= 2.1)
+    assert np.all(lin[moving] == np.float32(0.5)) and np.all(lin[~moving] == 0.0)
+    still = (stamps >= 1.0) & (stamps < 2.0)
+    assert np.allclose(gyro_z[~still], 0.1) and np.all(gyro_z[still] == 0.0)
