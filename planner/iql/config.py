@@ -1,0 +1,158 @@
+"""Every hyperparameter of goal-conditioned IQL in one dataclass, with the ``paper`` and ``cpu`` presets.
+
+AWR convention (multiply form): the actor's sample weight is ``min(exp(beta * (Q - V)), awr_weight_cap)``.
+The ReViND code's ``A_scaling = 1.0`` is ``beta = 1``; rlkit's IQL divides by 0.1, which is ``beta = 10``
+here. Default ``beta = 1.0``: with reward −1 per step an advantage of 1 is one step saved, and
+``exp(1)`` per step already ranks actions while rarely hitting the cap (β = 10 saturates the cap at
+half a step of advantage, so the actor would copy only the luckiest samples).
+
+Value propagation: the Polyak target moves a fraction ``polyak`` per step, so a value needs roughly
+``1 / polyak`` steps to pass one Bellman backup into the target and ``steps * polyak`` ≳ the goal horizon
+for values to reach the farthest goals. ``paper``: 0.005 x its 1M default steps = 5000 ≫ 50.
+``cpu``: 0.02 x 6000 = 120 ≥ 25 (its goal horizon).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+PRESETS = ("paper", "cpu")
+GOAL_SOURCES = ("odometry", "gps")
+
+
+@dataclass
+class IQLConfig:
+    """Hyperparameters of one training run (the defaults are the ``paper`` preset)."""
+
+    # -- encoder and heads
+    encoder_channels: tuple[int, ...] = (16, 32, 32)
+    """Impala stages: conv 3x3, max-pool 3x3 stride 2, then ``encoder_blocks`` residual blocks each."""
+    encoder_blocks: int = 2
+    feature_dim: int = 50
+    """Impala output -> Dense(feature_dim) -> LayerNorm -> tanh; concatenated with the goal."""
+    hidden_dims: tuple[int, ...] = (256, 256)
+    """MLP of every value, Q and actor head."""
+    image_width: int = 64
+    image_height: int = 48
+    crop_pad: int = 4
+    """Random-crop augmentation: pad by this many pixels (edge replicate) and crop back."""
+
+    # -- relabelling (planner.iql.sampler)
+    p_reach: float = 0.1
+    """Probability that the goal is the current or next frame: a terminal sample with reward 0."""
+    goal_min_steps: int = 10
+    goal_max_steps: int = 50
+    """Other goals are uniformly goal_min_steps..goal_max_steps frames ahead in the same trajectory."""
+    collision_window: int = 2
+    """A collision flag at frames t..t+collision_window makes the sample terminal with reward -C."""
+    collision_cost: float | None = None
+    """C; None = 1 / (1 - gamma), the return of never reaching the goal."""
+    num_waypoints: int = 5
+    """Action = the next num_waypoints positions (x, y) in the robot frame."""
+    goal_source: str = "odometry"
+    """'odometry' (x, y, yaw: locally consistent) or 'gps' (east, north, heading)."""
+
+    # -- IQL
+    gamma: float = 0.99
+    expectile: float = 0.9
+    beta: float = 1.0
+    """AWR inverse temperature, multiply form: weight = exp(beta * (Q - V)) (see the module docstring)."""
+    awr_weight_cap: float = 100.0
+    polyak: float = 0.005
+    """Target Q <- (1 - polyak) * target + polyak * Q after every step."""
+    learning_rate: float = 3e-4
+    batch_size: int = 256
+    steps: int = 1_000_000
+
+    # -- frozen encoder (--encoder-from)
+    feature_crops: int = 4
+    """Random crops per frame whose features are cached when training heads on a frozen encoder."""
+
+    # -- bookkeeping
+    seed: int = 0
+    log_every: int = 100
+    checkpoint_every: int = 1000
+    threads: int | None = None
+    """torch.set_num_threads; None = leave torch's default."""
+    preset: str = "paper"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return (self.image_width, self.image_height)
+
+    @property
+    def collision_penalty(self) -> float:
+        return float(self.collision_cost if self.collision_cost is not None else 1.0 / (1.0 - self.gamma))
+
+    def validate(self) -> None:
+        from planner.iql.errors import TrainingInputError
+
+        checks = [
+            (0.0 <= self.p_reach <= 1.0, "p_reach", "must be in [0, 1]"),
+            (1 <= self.goal_min_steps <= self.goal_max_steps, "goal_min_steps", "need 1 <= min <= max"),
+            (0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)"),
+            (0.0 < self.expectile < 1.0, "expectile", "must be in (0, 1)"),
+            (0.0 < self.polyak <= 1.0, "polyak", "must be in (0, 1]"),
+            (self.batch_size >= 1, "batch_size", "must be positive"),
+            (self.steps >= 0, "steps", "must be >= 0"),
+            (self.goal_source in GOAL_SOURCES, "goal_source", f"one of {GOAL_SOURCES}"),
+            (self.collision_window >= 0, "collision_window", "must be >= 0"),
+            (self.num_waypoints >= 1, "num_waypoints", "must be >= 1"),
+            (self.feature_crops >= 1, "feature_crops", "must be >= 1"),
+        ]
+        for ok, name, hint in checks:
+            if not ok:
+                raise TrainingInputError(f"invalid value {getattr(self, name)!r}", field=name, hint=hint)
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> IQLConfig:
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for k, v in data.items():
+            if k in known:
+                kwargs[k] = tuple(v) if isinstance(v, list) else v
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> IQLConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def paper_preset() -> IQLConfig:
+    """The paper / released code: Impala 16/32/32 x 2 blocks on 48x64, batch 256, Polyak 0.005."""
+    return IQLConfig(preset="paper")
+
+
+def cpu_preset() -> IQLConfig:
+    """Sized for a 2-core CPU: three rewards plus the distance head in about ten minutes.
+
+    Impala 8/16/16 x 1 block, heads 128x128, batch 128, Polyak 0.02 and goals 10..25 steps ahead, so that
+    steps x polyak = 120 ≥ 25 (values propagate over the whole goal horizon).
+    """
+    return IQLConfig(
+        encoder_channels=(8, 16, 16),
+        encoder_blocks=1,
+        hidden_dims=(128, 128),
+        batch_size=128,
+        polyak=0.02,
+        goal_max_steps=25,
+        steps=6000,
+        log_every=100,
+        checkpoint_every=1000,
+        preset="cpu",
+    )
+
+
+def preset(name: str) -> IQLConfig:
+    from planner.iql.errors import TrainingInputError
+
+    if name == "paper":
+        return paper_preset()
+    if name == "cpu":
+        return cpu_preset()
+    raise TrainingInputError(f"unknown preset {name!r}", field="preset", hint=f"one of {', '.join(PRESETS)}")

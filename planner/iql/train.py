@@ -1,0 +1,269 @@
+"""Training: the IQL update over all heads with one encoder pass, the data pipelines, and the loop.
+
+One update (per batch, all heads at once):
+
+* the encoder runs once on ``concat(s, s')``; value and actor heads see detached features;
+* per head: ``L_V`` (expectile of the target twin-Q minimum), ``L_Q`` (regression to r + γ·m·V(s', g)),
+  ``L_π`` (AWR); the losses are summed and stepped by three Adam optimisers (critic = encoder + every Q,
+  values, actors), then every target Q moves by Polyak averaging.
+
+The target network is a Polyak copy of each head's twin Q, applied to the current (detached) encoder
+features: the encoder itself has no target copy, which saves a third encoder pass per step.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from datatools.atomic import atomic_write_bytes
+from planner.iql.config import IQLConfig
+from planner.iql.losses import awr_actor_loss, polyak_update, q_loss, value_loss
+from planner.iql.networks import IQLModel
+from planner.iql.sampler import GoalSampler, RelabelledBatch, random_crop
+
+
+@dataclass
+class TorchBatch:
+    """Model inputs of one update: observations are uint8 images, vectors, or cached features."""
+
+    obs: torch.Tensor
+    next_obs: torch.Tensor
+    goal: torch.Tensor
+    next_goal: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    """(B, heads)."""
+    mask: torch.Tensor
+    terminal_fraction: float = 0.0
+    collision_fraction: float = 0.0
+
+
+def to_torch_batch(rb: RelabelledBatch, obs: np.ndarray, next_obs: np.ndarray) -> TorchBatch:
+    return TorchBatch(
+        obs=torch.from_numpy(np.ascontiguousarray(obs)),
+        next_obs=torch.from_numpy(np.ascontiguousarray(next_obs)),
+        goal=torch.from_numpy(rb.goal),
+        next_goal=torch.from_numpy(rb.next_goal),
+        action=torch.from_numpy(rb.action),
+        reward=torch.from_numpy(rb.reward),
+        mask=torch.from_numpy(rb.mask),
+        terminal_fraction=rb.terminal_fraction,
+        collision_fraction=rb.collision_fraction,
+    )
+
+
+# ------------------------------------------------------------------------------------------ the learner
+
+
+class IQLLearner:
+    """Owns the model, the target Qs and the optimisers; :meth:`update` is one gradient step."""
+
+    def __init__(self, model: IQLModel, config: IQLConfig, *, train_encoder: bool = True) -> None:
+        self.model = model
+        self.config = config
+        self.train_encoder = train_encoder
+        self.target = model.target_q()
+        heads = model.heads.values()
+        critic = [p for h in heads for p in h.q.parameters()]
+        if train_encoder:
+            critic += list(model.encoder.parameters())
+        else:
+            for p in model.encoder.parameters():
+                p.requires_grad_(False)
+        lr = config.learning_rate
+        self.critic_opt = torch.optim.Adam(critic, lr=lr, fused=True)
+        self.value_opt = torch.optim.Adam([p for h in heads for p in h.value.parameters()], lr=lr, fused=True)
+        self.actor_opt = torch.optim.Adam([p for h in heads for p in h.actor.parameters()], lr=lr, fused=True)
+        self.optimizers = {"critic": self.critic_opt, "value": self.value_opt, "actor": self.actor_opt}
+
+    def features(self, batch: TorchBatch, features_given: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encoder features of ``s`` and ``s'`` from ONE encoder call on both."""
+        n = batch.obs.shape[0]
+        if features_given:
+            return batch.obs, batch.next_obs
+        both = torch.cat([batch.obs, batch.next_obs])
+        if self.train_encoder:
+            feats = self.model.encoder(both)
+        else:
+            with torch.no_grad():
+                feats = self.model.encoder(both)
+        return feats[:n], feats[n:]
+
+    def update(self, batch: TorchBatch, *, features_given: bool = False) -> dict[str, float]:
+        cfg = self.config
+        feat, next_feat = self.features(batch, features_given)
+        fixed, next_fixed = feat.detach(), next_feat.detach()
+        state_goal = torch.cat([fixed, batch.goal], 1)
+        next_state_goal = torch.cat([next_fixed, batch.next_goal], 1)
+        critic_in = torch.cat([feat, batch.goal, batch.action], 1)
+        fixed_in = torch.cat([fixed, batch.goal, batch.action], 1)
+        total = feat.new_zeros(())
+        info: dict[str, float] = {}
+        for k, name in enumerate(self.model.head_names):
+            head = self.model.heads[name]
+            with torch.no_grad():
+                tq1, tq2 = self.target[name](fixed_in)
+                next_v = head.v(next_state_goal)
+            v = head.v(state_goal)
+            lv, iv = value_loss(v, tq1, tq2, cfg.expectile)
+            q1, q2 = head.q(critic_in)
+            lq, iq = q_loss(q1, q2, batch.reward[:, k], batch.mask, next_v, cfg.gamma)
+            log_prob = head.actor.log_prob(state_goal, batch.action)
+            la, ia = awr_actor_loss(log_prob, torch.minimum(tq1, tq2), v, cfg.beta, cfg.awr_weight_cap)
+            total = total + lv + lq + la
+            for key, value in {**iv, **iq, **ia}.items():
+                info[f"{name}/{key}"] = value
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for opt in self.optimizers.values():
+            opt.step()
+        for name in self.model.head_names:
+            polyak_update(self.target[name], self.model.heads[name].q, cfg.polyak)
+        info["terminal_fraction"] = batch.terminal_fraction
+        info["collision_fraction"] = batch.collision_fraction
+        return info
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.target.load_state_dict(state["target"])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+
+
+# ------------------------------------------------------------------------------------- data pipelines
+
+
+class ImageBatches:
+    """Relabelled batches with randomly cropped frames from the uint8 frame cache."""
+
+    def __init__(self, sampler: GoalSampler, frames: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
+        self.sampler, self.frames, self.config, self.rng = sampler, frames, config, rng
+
+    def next(self) -> TorchBatch:
+        rb = self.sampler.sample(self.rng, self.config.batch_size)
+        pad = self.config.crop_pad
+        obs = random_crop(self.frames[rb.frame], pad, self.rng)
+        next_obs = random_crop(self.frames[rb.next_frame], pad, self.rng)
+        return to_torch_batch(rb, obs, next_obs)
+
+
+class FeatureBatches:
+    """Relabelled batches over cached encoder features ``(crops, N, F)`` of a frozen encoder."""
+
+    def __init__(self, sampler: GoalSampler, features: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
+        self.sampler, self.features, self.config, self.rng = sampler, features, config, rng
+
+    def next(self) -> TorchBatch:
+        rb = self.sampler.sample(self.rng, self.config.batch_size)
+        crops = self.features.shape[0]
+        obs = self.features[self.rng.integers(0, crops, len(rb.frame)), rb.frame]
+        next_obs = self.features[self.rng.integers(0, crops, len(rb.frame)), rb.next_frame]
+        return to_torch_batch(rb, obs, next_obs)
+
+
+class VectorBatches:
+    """Relabelled batches over low-dimensional observations ``(N, D)`` (known-answer tests, baselines)."""
+
+    def __init__(self, sampler: GoalSampler, obs: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
+        self.sampler, self.obs, self.config, self.rng = sampler, obs, config, rng
+
+    def next(self) -> TorchBatch:
+        rb = self.sampler.sample(self.rng, self.config.batch_size)
+        return to_torch_batch(rb, self.obs[rb.frame], self.obs[rb.next_frame])
+
+
+# --------------------------------------------------------------------------------------------- metrics
+
+
+class MetricsLog:
+    """Averages of the update infos over each logging interval, written to ``metrics.csv`` atomically."""
+
+    def __init__(self, path: Path, rows: list[dict[str, float]] | None = None) -> None:
+        self.path = path
+        self.rows: list[dict[str, float]] = list(rows or [])
+        self._sums: dict[str, float] = {}
+        self._count = 0
+
+    def add(self, info: dict[str, float]) -> None:
+        for k, v in info.items():
+            self._sums[k] = self._sums.get(k, 0.0) + v
+        self._count += 1
+
+    def flush_row(self, step: int, extra: dict[str, float]) -> dict[str, float]:
+        row = {"step": float(step), **extra, **{k: v / max(1, self._count) for k, v in self._sums.items()}}
+        self.rows.append(row)
+        self._sums, self._count = {}, 0
+        return row
+
+    def write(self) -> None:
+        if not self.rows:
+            return
+        names: list[str] = []
+        for row in self.rows:
+            names += [k for k in row if k not in names]
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=names)
+        writer.writeheader()
+        for row in self.rows:
+            writer.writerow({k: (int(v) if k == "step" else f"{v:.6g}") for k, v in row.items()})
+        atomic_write_bytes(self.path, buf.getvalue().encode())
+
+
+def run_updates(
+    learner: IQLLearner,
+    batches: Callable[[], TorchBatch],
+    start_step: int,
+    end_step: int,
+    *,
+    features_given: bool = False,
+    metrics: MetricsLog | None = None,
+    on_checkpoint: Callable[[int], None] | None = None,
+    progress: bool = False,
+    desc: str = "training",
+) -> Iterator[int]:
+    """Run updates ``start_step + 1 .. end_step``; yields each finished step (the caller may stop early)."""
+    cfg = learner.config
+    bar = tqdm(total=end_step, initial=start_step, desc=desc, unit="step", disable=not progress)
+    t_last, s_last = time.perf_counter(), start_step
+    for step in range(start_step + 1, end_step + 1):
+        info = learner.update(batches(), features_given=features_given)
+        if metrics is not None:
+            metrics.add(info)
+        bar.update(1)
+        if step % cfg.log_every == 0 or step == end_step:
+            now = time.perf_counter()
+            rate = (step - s_last) / max(now - t_last, 1e-9)
+            t_last, s_last = now, step
+            if metrics is not None:
+                metrics.flush_row(step, {"steps_per_s": rate})
+            postfix = {"steps/s": f"{rate:.1f}"}
+            postfix.update({k.split("/")[0] + ":q": f"{v:.3g}" for k, v in info.items() if k.endswith("/q_loss")})
+            bar.set_postfix(postfix, refresh=False)
+        if on_checkpoint is not None and (step % cfg.checkpoint_every == 0 or step == end_step):
+            on_checkpoint(step)
+        yield step
+    bar.close()
+
+
+def head_names_for(rewards: Sequence[str]) -> list[str]:
+    from planner.iql.sampler import DISTANCE_HEAD
+
+    return [*rewards, DISTANCE_HEAD]
