@@ -247,22 +247,26 @@ def evaluate_pairs(
     features: np.ndarray,
     nodes: NodeSet,
     pairs: np.ndarray,
-    rewards: Sequence[str],
+    rewards: Sequence[str] | None,
     batch_size: int,
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Heads on directed pairs, in batches: ``steps``, ``v_dist`` and ``v:<reward>`` arrays (M,)."""
+    """Heads on directed pairs, in batches: ``steps``; unless ``rewards`` is None also ``v_dist`` and
+    ``v:<reward>`` arrays (M,)."""
     m = len(pairs)
-    out = {"steps": np.empty(m), "v_dist": np.empty(m)} | {f"v:{r}": np.empty(m) for r in rewards}
+    out = {"steps": np.empty(m)}
+    if rewards is not None:
+        out |= {"v_dist": np.empty(m)} | {f"v:{r}": np.empty(m) for r in rewards}
     for a in range(0, m, batch_size):
         b = min(m, a + batch_size)
         src, dst = pairs[a:b, 0], pairs[a:b, 1]
         feats = features[src]
         goals = pair_goals(nodes, src, dst)
         out["steps"][a:b] = model.steps(feats, goals)
-        out["v_dist"][a:b] = model.distance_value(feats, goals)
-        for r in rewards:
-            out[f"v:{r}"][a:b] = model.value(feats, goals, r)
+        if rewards is not None:
+            out["v_dist"][a:b] = model.distance_value(feats, goals)
+            for r in rewards:
+                out[f"v:{r}"][a:b] = model.value(feats, goals, r)
         if progress is not None:
             progress(b - a)
     return out
@@ -293,24 +297,23 @@ def build_graph(
     radius = config.candidate_radius(model.max_training_rho)
     cand = candidate_pairs(nodes.east, nodes.north, radius)
     temporal = nodes.temporal
-    # Temporal pairs are evaluated too (without a reward set their cost comes from the model).
+    # Temporal pairs are edges whatever d says; they are evaluated with the value heads below (without a
+    # reward set their cost comes from the model), so they leave the candidates here.
     if len(cand):
         keys = cand[:, 0] * len(nodes) + cand[:, 1]
         tkeys = temporal[:, 0] * len(nodes) + temporal[:, 1] if len(temporal) else np.zeros(0, np.int64)
         cand = cand[~np.isin(keys, tkeys)]
-    pairs = np.concatenate([temporal, cand]) if len(temporal) else cand
     graph_rewards = [r for r in rewards if r != DISTANCE_GRAPH]
-    with tqdm(total=len(pairs), desc="value heads on pairs", unit="pair", disable=not progress) as bar:
-        heads = evaluate_pairs(model, features, nodes, pairs, graph_rewards, config.batch_size, bar.update)
     nt = len(temporal)
-    steps = heads["steps"]
-    learned = np.zeros(len(pairs), dtype=bool)
-    learned[nt:] = steps[nt:] < config.tau_steps
-    keep = np.zeros(len(pairs), dtype=bool)
-    keep[:nt] = True
-    keep |= learned
+    # The distance head decides which pairs become edges; the value heads run only on those.
+    with tqdm(total=len(cand), desc="distance head on candidate pairs", unit="pair", disable=not progress) as bar:
+        cand_steps = evaluate_pairs(model, features, nodes, cand, None, config.batch_size, bar.update)["steps"]
+    learned_mask = cand_steps < config.tau_steps
+    pairs = np.concatenate([temporal, cand[learned_mask]])
+    with tqdm(total=len(pairs), desc="value heads on edges", unit="pair", disable=not progress) as bar:
+        heads = evaluate_pairs(model, features, nodes, pairs, graph_rewards, config.batch_size, bar.update)
     kind = np.where(np.arange(len(pairs)) < nt, KIND_TEMPORAL, KIND_LEARNED).astype(np.uint8)
-    d = steps.copy()
+    d = heads["steps"].copy()
     if nt:
         d[:nt] = _recorded_steps(nodes)
     all_graphs = [*graph_rewards, DISTANCE_GRAPH]
@@ -320,7 +323,7 @@ def build_graph(
         "nodes": len(nodes),
         "candidate_pairs": int(len(cand)),
         "temporal_edges": int(nt),
-        "learned_edges": int(learned.sum()),
+        "learned_edges": int(learned_mask.sum()),
         "radius_m": radius,
         "graphs": {},
     }
@@ -331,7 +334,7 @@ def build_graph(
         if nt and recorded_costs and r in recorded_costs and config.edge_cost == "undiscounted":
             cost[:nt] = np.maximum(recorded_costs[r], 0.5 * k_all[r] * np.maximum(d[:nt], 1.0))
             temporal_source = "reward set"
-        es = EdgeSet(pairs[keep, 0], pairs[keep, 1], cost[keep], kind[keep], d[keep].astype(np.float32)).sorted()
+        es = EdgeSet(pairs[:, 0], pairs[:, 1], cost, kind, d.astype(np.float32)).sorted()
         before = len(es)
         if config.prune:
             es = es.take(prune_edges(len(nodes), es.src, es.dst, es.cost))

@@ -136,8 +136,10 @@ class ArchitectureDouble:
         return value_from_steps(self.steps(features, goals), self.gamma)
 
     def value(self, features, goals, reward):
+        # one head call per reward, like a trained run (the discount shape comes from the geometry)
         k = 1.0 - 0.75 / (1.0 + np.exp(-self._head(reward, features, goals)))
-        return self.distance_value(features, goals) * k
+        geometric = goals[:, 2] / 0.3 + 4.0 * (1.0 - goals[:, 1])
+        return value_from_steps(geometric, self.gamma) * k
 
     @torch.no_grad()
     def policy(self, features, goals, reward=None):
@@ -215,19 +217,25 @@ def bench_build(model, n: int, out_dir: Path) -> tuple[float, float, dict]:
     ours = time.perf_counter() - t0
     write_graph(result, out_dir, origin=ORIGIN, run_info={"fingerprint": model.fingerprint}, dataset_info={})
 
-    # Baseline: the same heads, one candidate pair per call (features still computed once per node).
+    # Baseline: the same work one pair per call (features still computed once per node): the distance head
+    # on every candidate pair, the value heads on the pairs that become edges.
     from planner.graph.build import candidate_pairs
 
     pairs = candidate_pairs(nodes.east, nodes.north, GraphConfig().candidate_radius(model.max_training_rho))
-    sample = pairs[np.random.default_rng(1).choice(len(pairs), size=min(400, len(pairs)), replace=False)]
+    sample = pairs[np.random.default_rng(1).choice(len(pairs), size=min(300, len(pairs)), replace=False)]
+    t1 = time.perf_counter()
+    for i, j in sample:
+        evaluate_pairs(model, features, nodes, np.array([[i, j]]), None, 1)
+    per_pair_steps = (time.perf_counter() - t1) / len(sample)
     t1 = time.perf_counter()
     for i, j in sample:
         evaluate_pairs(model, features, nodes, np.array([[i, j]]), REWARDS, 1)
-    per_pair = (time.perf_counter() - t1) / len(sample)
+    per_pair_all = (time.perf_counter() - t1) / len(sample)
     t2 = time.perf_counter()
     _ = model.encode(synthetic_frames(n, seed=n))
     encode_s = time.perf_counter() - t2
-    baseline = encode_s + per_pair * (len(pairs) + len(nodes.temporal))
+    edges = result.stats["learned_edges"] + result.stats["temporal_edges"]
+    baseline = encode_s + per_pair_steps * len(pairs) + (per_pair_all - per_pair_steps) * edges
     return ours, baseline, result.stats
 
 
