@@ -104,17 +104,23 @@ def recording_file(
 
 
 def view_recording(
-    path: str | Path, *, serve: bool = False, port: int = 9876, web_port: int = 9090
+    path: str | Path, *, serve: bool = False, port: int = 9876, web_port: int = 9090, bind: str = "127.0.0.1"
 ) -> subprocess.Popen:
     """Open a finished recording: a native viewer (``spawn``) or a web viewer + gRPC server (``serve``).
 
     Runs the ``rerun`` command of the installed SDK as a child process and returns it; with ``serve`` the
-    recording is at ``http://localhost:WEB_PORT`` until the process ends.
+    recording is at :func:`web_viewer_url` until the process ends (bound to ``bind``: this machine only by
+    default).
     """
     cmd = [sys.executable, "-m", "rerun", str(path)]
     if serve:
-        cmd += ["--serve-web", "--port", str(port), "--web-viewer-port", str(web_port)]
+        cmd += ["--serve-web", "--bind", bind, "--port", str(port), "--web-viewer-port", str(web_port)]
     return subprocess.Popen(cmd, start_new_session=not serve)
+
+
+def web_viewer_url(port: int = 9876, web_port: int = 9090, host: str = "127.0.0.1") -> str:
+    """The address of a recording served by :func:`view_recording` (``serve=True``)."""
+    return f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{port}%2Fproxy"
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -518,7 +524,7 @@ def log_dataset(
         )
     view = select_frames(ds, traj)
     truth = read_ground_truth(ground_truth, view) if ground_truth is not None else {}
-    with recording_file(path_rrd, overwrite=overwrite, recording_id=ds.meta.name) as rec:
+    with recording_file(path_rrd, overwrite=overwrite) as rec:
         rec.send_blueprint(dataset_blueprint(label_names, reward_names, bool(truth)))
         label_values = log_labels(rec, view, label_names)
         log_rewards(rec, view, reward_names)

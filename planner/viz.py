@@ -30,7 +30,7 @@ import rerun.blueprint as rrb
 
 from datatools.errors import InputError
 from datatools.images import encode_jpeg
-from datatools.viz import colormap, entity_part, log_dataset, recording_file, view_recording
+from datatools.viz import colormap, entity_part, log_dataset, recording_file, view_recording, web_viewer_url
 from planner.graph.errors import QueryError
 from planner.graph.search import Planner, SearchConfig
 from planner.graph.storage import Graph, load_graph
@@ -365,6 +365,7 @@ def _viewer_arguments(p: argparse.ArgumentParser) -> None:
     view.add_argument("--serve", action="store_true", help="also serve it to a web viewer (until Ctrl-C)")
     p.add_argument("--port", type=int, default=9876, help="gRPC port of --serve (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port of --serve (default 9090)")
+    p.add_argument("--bind", default="127.0.0.1", help="address --serve listens on (default: this machine only)")
 
 
 def _names(text: str) -> list[str]:
@@ -384,8 +385,9 @@ def _open_viewer(args: argparse.Namespace, path: Path) -> None:
     if args.spawn:
         view_recording(path)
     elif args.serve:
-        proc = view_recording(path, serve=True, port=args.port, web_port=args.web_port)
-        print(f"serving {path}: web viewer on http://localhost:{args.web_port} (Ctrl-C to stop)", file=sys.stderr)
+        proc = view_recording(path, serve=True, port=args.port, web_port=args.web_port, bind=args.bind)
+        url = web_viewer_url(args.port, args.web_port, "127.0.0.1" if args.bind in ("0.0.0.0", "::") else args.bind)
+        print(f"serving {path} at {url} (Ctrl-C to stop)", file=sys.stderr)
         try:
             proc.wait()
         except KeyboardInterrupt:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import socket
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ from datatools.geo import latlon_to_en
 from datatools.images import decode
 from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
-from datatools.viz import colormap, read_blueprint_views, read_recording, view_recording
+from datatools.viz import colormap, read_blueprint_views, read_recording, view_recording, web_viewer_url
 from planner.cli import main
 from planner.viz import log_graphs
 
@@ -254,6 +255,11 @@ def test_viz_commands(lawn, tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "no label set named 'grass'" in capsys.readouterr().err
 
 
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -267,13 +273,14 @@ def test_serve_hosts_a_finished_recording(lawn, tmp_path: Path) -> None:
     grpc_port, web_port = _free_port(), _free_port()
     proc = view_recording(out, serve=True, port=grpc_port, web_port=web_port)
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         up = False
         while time.monotonic() < deadline and proc.poll() is None and not up:
-            with socket.socket() as s:
-                up = s.connect_ex(("127.0.0.1", grpc_port)) == 0
+            up = all(_listening(p) for p in (grpc_port, web_port))
             time.sleep(0.2)
-        assert up, f"rerun --serve-web did not listen on {grpc_port} (exit {proc.poll()})"
+        assert up, f"rerun --serve-web did not listen on {grpc_port} and {web_port} (exit {proc.poll()})"
+        with urllib.request.urlopen(web_viewer_url(grpc_port, web_port), timeout=10) as page:
+            assert b"web viewer" in page.read(4096)
     finally:
         proc.terminate()
         proc.wait(timeout=10)
