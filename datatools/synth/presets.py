@@ -1,0 +1,82 @@
+"""What one ``revind synth`` run makes: :class:`SynthConfig` and the named presets.
+
+- ``bench``: the fixed benchmark set every later figure uses: 4 training worlds x 500 exploration
+  episodes and 2 held-out worlds x 20 traversals, 400 m worlds, 160x120 images, seed 0.
+- ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 200 episodes and one
+  held-out world x 12 traversals at 160x120.
+- ``tiny``: for tests: one 120 m training world x 8 episodes and one held-out world x 2 short
+  traversals at 160x120 (seconds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from datatools.synth.camera import CameraConfig
+from datatools.synth.collect import ExplorationConfig, TraversalConfig
+from datatools.synth.errors import SynthInputError
+from datatools.synth.robot import RobotConfig, SensorConfig
+from datatools.synth.world import DEFAULT_GPS_ORIGIN, WorldConfig
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything that determines a synth output (with the seed, it is reproducible bit for bit).
+
+    World ``i`` of the training split has seed ``seed * 1000 + i``, held-out world ``j`` has
+    ``seed * 1000 + 500 + j``; world ``k`` (in manifest order) has its GPS origin ``k * 0.02`` degrees
+    north of ``gps_origin`` so that worlds never overlap in GPS.
+    """
+
+    seed: int = 0
+    preset: str | None = None
+    image_size: tuple[int, int] = (640, 480)
+    train_worlds: int = 1
+    heldout_worlds: int = 1
+    episodes_per_world: int = 50
+    traversals_per_world: int = 5
+    gps_origin: tuple[float, float] = DEFAULT_GPS_ORIGIN
+    world: WorldConfig = field(default_factory=WorldConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    traversal: TraversalConfig = field(default_factory=TraversalConfig)
+
+
+PRESETS: dict[str, SynthConfig] = {
+    "bench": SynthConfig(
+        preset="bench",
+        image_size=(160, 120),
+        train_worlds=4,
+        heldout_worlds=2,
+        episodes_per_world=500,
+        traversals_per_world=20,
+    ),
+    "demo": SynthConfig(
+        preset="demo",
+        image_size=(160, 120),
+        train_worlds=1,
+        heldout_worlds=1,
+        episodes_per_world=200,
+        traversals_per_world=12,
+        world=WorldConfig(size_m=300.0),
+    ),
+    "tiny": SynthConfig(
+        preset="tiny",
+        image_size=(160, 120),
+        train_worlds=1,
+        heldout_worlds=1,
+        episodes_per_world=8,
+        traversals_per_world=2,
+        world=WorldConfig(size_m=120.0),
+        traversal=TraversalConfig(distance_m=(30.0, 70.0)),
+    ),
+}
+
+
+def preset_config(name: str, **overrides: object) -> SynthConfig:
+    if name not in PRESETS:
+        raise SynthInputError(f"unknown preset {name!r}", field="--preset", hint=f"one of {sorted(PRESETS)}")
+    clean = {k: v for k, v in overrides.items() if v is not None}
+    return replace(PRESETS[name], **clean)
