@@ -13,9 +13,8 @@ files next to the output; the parent writes them in source order.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import hashlib
 import os
-import shutil
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,7 +25,6 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from datatools import images
-from datatools.atomic import TMP_MARK
 from datatools.bags import messages as m
 from datatools.bags.containers import Container, open_container
 from datatools.bags.errors import BagError, SyncError
@@ -42,7 +40,7 @@ from datatools.bags.sync import (
     split_on_stops,
 )
 from datatools.bags.topics import TopicChoice, choose_topics
-from datatools.dataset import DatasetWriter
+from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter
 from datatools.errors import OutputExistsError, RevindError
 from datatools.world_frame import WorldFrameConfig, derive_heading
 
@@ -218,7 +216,8 @@ def _encode(frames: Iterable[Candidate], options: BagOptions, path: Path) -> Ite
     for f in frames:
         f.jpeg = f.payload.jpeg(options.jpeg_quality)  # type: ignore[union-attr]
         f.payload = None
-        this = images.jpeg_size(f.jpeg)
+        f.digest = hashlib.sha256(f.jpeg).digest()
+        this = images.jpeg_size(f.jpeg)  # type: ignore[arg-type]  # reads any bytes-like
         if this is None:
             raise BagError("an image is not a readable JPEG", path=path, field="image", hint="the bag is corrupt")
         if size is None:
@@ -280,8 +279,8 @@ def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 def segment_table(
     frames: list[Candidate], traj_id: str, source: str, options: BagOptions
-) -> tuple[pa.Table, dict[str, Any]]:
-    """One trajectory's frames table and its world-frame fit summary."""
+) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
+    """One trajectory's frames table, its world-frame fit summary and its images' SHA-256."""
     n = len(frames)
     odom = np.array([f.odom for f in frames], dtype=np.float64)
     gps = _nan_cols([f.gps for f in frames], 4)
@@ -321,10 +320,10 @@ def segment_table(
         "spread_m": round(fit.spread_m, 3),
         "rotation": None if np.isnan(fit.rotation) else round(fit.rotation, 5),
     }
-    return pa.table(columns), summary
+    return pa.table(columns), summary, [f.digest for f in frames]  # type: ignore[misc]
 
 
-Sink = Callable[[pa.Table, dict[str, Any]], None]
+Sink = Callable[[pa.Table, dict[str, Any], list[bytes]], None]
 
 
 def convert_one(
@@ -351,11 +350,11 @@ def convert_one(
         pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats, pack_jpegs)
         for frames in pipeline:
             traj_id = f"{stem}_s{report.trajectories:04d}"
-            table, summary = segment_table(frames, traj_id, path.name, options)
+            table, summary, digests = segment_table(frames, traj_id, path.name, options)
             report.trajectories += 1
             report.frames += len(frames)
             frames.clear()
-            sink(table, summary)
+            sink(table, summary, digests)
             del table, frames  # before the next trajectory accumulates
         bar.close()
         report.fallback_used = container.fallback_used
@@ -382,22 +381,50 @@ def convert_one(
 # ------------------------------------------------------------------------------------ many bags
 
 
-def _spool_worker(path: Path, options: BagOptions, spool: Path) -> tuple[list[tuple[str, dict[str, Any]]], Any]:
-    """Worker process: convert one bag, spooling each trajectory to an Arrow IPC file."""
-    files: list[tuple[str, dict[str, Any]]] = []
+def first_fix(paths: Sequence[Path], options: BagOptions) -> tuple[float, float] | None:
+    """The first GPS fix of the first bag that has one: the dataset's origin for east/north.
 
-    def sink(table: pa.Table, summary: dict[str, Any]) -> None:
-        target = spool / f"{bag_stem(path)}-{len(files):05d}.arrow"
-        with pa.OSFile(str(target), "wb") as f, pa.ipc.new_file(f, table.schema) as w:
-            w.write_table(table)
-        files.append((str(target), summary))
+    Fixed before any trajectory is written, so serial and parallel conversions give the same columns.
+    """
+    for path in paths:
+        try:
+            with open_container(path) as container:
+                choice = choose_topics(container.topics, options.topics, options.profile, path)
+                if choice.gps is None:
+                    continue
+                decode = _decoders(container, choice)[choice.gps]
+                for _topic, _log, raw in container.messages([choice.gps]):
+                    lat, lon = decode(raw)[1][:2]
+                    if np.isfinite(lat) and np.isfinite(lon):
+                        return float(lat), float(lon)
+        except RevindError:
+            continue  # the conversion reports it
+    return None
 
+
+def _discard(segment: ShardSequenceWriter) -> None:
+    """Abort a segment and remove the shards it wrote (a bag skipped half-way leaves nothing)."""
+    segment.abort()
+    for name in segment.result.shards:
+        (segment.folder / name).unlink(missing_ok=True)
+
+
+def convert_to_segment(
+    path: Path, options: BagOptions, segment: ShardSequenceWriter, progress: bool = False
+) -> tuple[SegmentResult | None, BagReport | RevindError]:
+    """Convert one bag into one segment of shards (in a worker process, or inline)."""
     try:
-        return files, convert_one(path, options, sink)
+        report = convert_one(path, options, segment.add_trajectory, progress)
+        return segment.close(), report
     except RevindError as err:
-        return files, err
+        _discard(segment)
+        return None, err
     except Exception as err:  # noqa: BLE001 - reported as one line, never a traceback
-        return files, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=path)
+        _discard(segment)
+        return None, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=path)
+    except BaseException:
+        _discard(segment)
+        raise
 
 
 def convert_bags(
@@ -411,7 +438,11 @@ def convert_bags(
     progress: bool = True,
     name: str | None = None,
 ) -> BagConversionReport:
-    """Convert bags (files or folders of them) into a new dataset at ``output``; atomic."""
+    """Convert bags (files or folders of them) into a new dataset at ``output``; atomic.
+
+    Each bag is one segment of shards (:meth:`DatasetWriter.segment_writer`), written inline or, with
+    ``workers`` > 1, in worker processes; the segments join the dataset in source order.
+    """
     options.validate()
     output = Path(output)
     if output.exists() and not overwrite:
@@ -429,18 +460,22 @@ def convert_bags(
         "order": "sources sorted by name",
     }
     with DatasetWriter(
-        output, name=name or output.name, sources=[str(p) for p in paths], converter=converter, overwrite=overwrite
+        output,
+        name=name or output.name,
+        sources=[str(p) for p in paths],
+        converter=converter,
+        overwrite=overwrite,
+        origin=first_fix(paths, options),
     ) as writer:
         bar = tqdm(total=len(paths), unit="bag", desc="convert bag", disable=not progress or len(paths) == 1)
-        for path, result in _results(
-            paths, options, workers, writer, output, progress and len(paths) == 1, on_error
-        ):
+        for path, (segment, result) in zip(paths, _segments(paths, options, workers, writer, progress), strict=True):
             bar.update(1)
             if isinstance(result, RevindError):
                 if on_error == "skip":
                     skipped.append((str(path), result.one_line()))
                     continue
                 raise result
+            writer.add_segment(segment)  # type: ignore[arg-type]
             reports.append(result)
         bar.close()
         if not reports:
@@ -455,48 +490,20 @@ def convert_bags(
     )
 
 
-def _results(
-    paths: Sequence[Path],
-    options: BagOptions,
-    workers: int,
-    writer: DatasetWriter,
-    output: Path,
-    progress: bool,
-    on_error: str,
-) -> Iterator[tuple[Path, BagReport | RevindError]]:
-    if workers <= 1 and on_error == "fail":
-        # Any error aborts the whole dataset, so trajectories can go straight to the writer.
-        for p in paths:
-            try:
-                yield p, convert_one(p, options, writer.add_trajectory, progress)
-            except RevindError as err:
-                yield p, err
+def _segments(
+    paths: Sequence[Path], options: BagOptions, workers: int, writer: DatasetWriter, progress: bool
+) -> Iterator[tuple[SegmentResult | None, BagReport | RevindError]]:
+    """(segment, report or error) per bag, in source order."""
+    if workers <= 1:
+        for i, p in enumerate(paths):
+            yield convert_to_segment(p, options, writer.segment_writer(i), progress and len(paths) == 1)
         return
-    # Spooled: a bag that fails half-way (on_error=skip) leaves nothing in the dataset. Same filesystem as
-    # the output, named like an atomic-write sibling so that a killed run's spool is swept by the next one.
-    spool = Path(tempfile.mkdtemp(prefix=f".{output.name}{TMP_MARK}{os.getpid()}-spool", dir=output.parent))
-    try:
-        if workers <= 1:
-            outcomes: Iterator[Any] = (_spool_worker(p, options, spool) for p in paths)
-            yield from _drain(paths, outcomes, writer)
-        else:
-            with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = [pool.submit(_spool_worker, p, options, spool) for p in paths]
-                yield from _drain(paths, (f.result() for f in futures), writer)
-    finally:
-        shutil.rmtree(spool, ignore_errors=True)
-
-
-def _drain(
-    paths: Sequence[Path], outcomes: Iterable[tuple[list[tuple[str, dict[str, Any]]], Any]], writer: DatasetWriter
-) -> Iterator[tuple[Path, BagReport | RevindError]]:
-    """Write each bag's spooled trajectories in source order (or discard them when the bag failed)."""
-    for p, (files, result) in zip(paths, outcomes, strict=True):
-        for file, summary in files:
-            if not isinstance(result, RevindError):
-                with pa.memory_map(file) as src:
-                    table = pa.ipc.open_file(src).read_all()
-                writer.add_trajectory(table, summary)
-                del table
-            os.unlink(file)
-        yield p, result
+    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(convert_to_segment, p, options, writer.segment_writer(i)) for i, p in enumerate(paths)]
+        try:
+            for fut in futures:
+                yield fut.result()
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise

@@ -109,6 +109,7 @@ class Candidate:
     imu: tuple[float, ...] | None = None
     new_segment: bool = False
     jpeg: bytes | memoryview | None = None
+    digest: bytes = b""
     jpeg_block: Any = None
     """Set on the first frame of a packed block: the JPEGs of the block's frames (see :func:`segments`)."""
 
