@@ -15,7 +15,7 @@ for values to reach the farthest goals. ``paper``: 0.005 x its 1M default steps 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 PRESETS = ("paper", "cpu")
@@ -77,7 +77,6 @@ class IQLConfig:
     threads: int | None = None
     """torch.set_num_threads; None = leave torch's default."""
     preset: str = "paper"
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def image_size(self) -> tuple[int, int]:

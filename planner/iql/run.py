@@ -127,7 +127,7 @@ class TrainedRun:
             )
         out = np.empty((len(frames), self.config.feature_dim), dtype=np.float32)
         for i in range(0, len(frames), batch_size):
-            chunk = torch.from_numpy(np.ascontiguousarray(frames[i : i + batch_size]))
+            chunk = torch.from_numpy(np.array(frames[i : i + batch_size], dtype=np.uint8))  # a writable copy
             out[i : i + len(chunk)] = self.model.encoder(chunk).numpy()
         return out
 

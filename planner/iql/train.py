@@ -14,7 +14,11 @@ features: the encoder itself has no target copy, which saves a third encoder pas
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
+import os
+import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -25,11 +29,25 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datatools.atomic import atomic_write_bytes
+from datatools.atomic import atomic_write_bytes, sweep_stale_siblings, temp_sibling
+from datatools.dataset import Dataset
 from planner.iql.config import IQLConfig
+from planner.iql.errors import OutputExistsError, RunError, TrainingInputError
+from planner.iql.frames_cache import cache_dir, frames_for
 from planner.iql.losses import awr_actor_loss, polyak_update, q_loss, value_loss
-from planner.iql.networks import IQLModel
-from planner.iql.sampler import GoalSampler, RelabelledBatch, random_crop
+from planner.iql.networks import IQLModel, build_model
+from planner.iql.run import (
+    CHECKPOINT_FILE,
+    METRICS_FILE,
+    TrainedRun,
+    load_checkpoint,
+    load_run,
+    now_utc,
+    read_run_meta,
+    save_checkpoint,
+    write_run_meta,
+)
+from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, RelabelledBatch, TrajectoryData, random_crop
 
 
 @dataclass
@@ -263,7 +281,208 @@ def run_updates(
     bar.close()
 
 
-def head_names_for(rewards: Sequence[str]) -> list[str]:
-    from planner.iql.sampler import DISTANCE_HEAD
+# ------------------------------------------------------------------------------------ whole runs
 
-    return [*rewards, DISTANCE_HEAD]
+
+def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Reward columns (row-aligned, strictly negative) and their set metadata, checked."""
+    if not names:
+        raise TrainingInputError("no reward given", field="reward", hint="pass --reward NAME (see `revind info`)")
+    if len(set(names)) != len(names):
+        raise TrainingInputError(f"reward names repeat: {list(names)}", field="reward")
+    rewards, specs = {}, {}
+    for name in names:
+        if name == DISTANCE_HEAD:
+            raise TrainingInputError(
+                f"{DISTANCE_HEAD!r} is the built-in head (reward -1 per step) of every run",
+                field="reward",
+                hint="name the reward set otherwise",
+            )
+        meta = dataset.column_set_meta("rewards", name)
+        values = dataset.read_column_set("rewards", name, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
+        values = np.asarray(values, dtype=np.float32)
+        if not np.all(np.isfinite(values)) or not np.all(values < 0):
+            raise TrainingInputError(
+                "rewards must be finite and strictly negative",
+                path=dataset.column_set_dir("rewards", name),
+                field="reward",
+                hint="recompute it with `revind reward` (r = -k with k > 0)",
+            )
+        rewards[name] = values
+        specs[name] = {k: meta.get(k) for k in ("spec", "params", "key", "created_at", "labels") if k in meta}
+    return rewards, specs
+
+
+def crop_features(
+    run: TrainedRun, frames: np.ndarray, crops: int, seed: int, cache: Path, progress: bool = False
+) -> np.ndarray:
+    """Encoder features ``(crops, N, F)`` of ``crops`` random crops per frame, cached as one .npy file."""
+    key = f"{run.fingerprint}:{len(frames)}:{crops}:{seed}:{run.config.crop_pad}"
+    path = cache / f"features-{hashlib.sha256(key.encode()).hexdigest()[:20]}.npy"
+    if path.is_file():
+        return np.load(path, mmap_mode="r")
+    cache.mkdir(parents=True, exist_ok=True)
+    sweep_stale_siblings(path)
+    tmp = temp_sibling(path)
+    rng = np.random.default_rng(seed)
+    chunk = 1024
+    try:
+        out = np.lib.format.open_memmap(
+            tmp, mode="w+", dtype=np.float32, shape=(crops, len(frames), run.config.feature_dim)
+        )
+        bar = tqdm(total=crops * len(frames), desc="encoding crops", unit="frame", disable=not progress)
+        for c in range(crops):
+            for i in range(0, len(frames), chunk):
+                batch = random_crop(np.asarray(frames[i : i + chunk]), run.config.crop_pad, rng)
+                out[c, i : i + len(batch)] = run.encode(batch)
+                bar.update(len(batch))
+        bar.close()
+        out.flush()
+        del out
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return np.load(path, mmap_mode="r")
+
+
+def _check_encoder_compatible(config: IQLConfig, source: IQLConfig) -> IQLConfig:
+    """The new run keeps the source run's encoder shape (and image size, crop padding)."""
+    fields = ("encoder_channels", "encoder_blocks", "feature_dim", "image_width", "image_height", "crop_pad")
+    return config.replace(**{f: getattr(source, f) for f in fields})
+
+
+def train(
+    dataset_path: str | Path,
+    rewards: Sequence[str],
+    output: str | Path,
+    config: IQLConfig,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    encoder_from: str | Path | None = None,
+    progress: bool = False,
+    stop_after: int | None = None,
+) -> Path:
+    """Train (or resume) a run: heads for ``rewards`` plus the distance head. Returns the run directory.
+
+    ``stop_after`` ends the process's work after that many steps of this call (checkpointed), as a kill
+    would; ``--resume`` continues from the last checkpoint.
+    """
+    dataset = Dataset(dataset_path)
+    run_dir = Path(output)
+    meta: dict[str, Any]
+    if resume:
+        meta = read_run_meta(run_dir)
+        if meta["dataset"]["fingerprint"] != dataset.fingerprint:
+            raise RunError(
+                "was trained on other frames (dataset fingerprint differs)",
+                path=run_dir,
+                field="dataset.fingerprint",
+                hint="resume with the dataset it was trained on",
+            )
+        if rewards and list(rewards) != list(meta["reward_names"]):
+            raise RunError(
+                f"was trained for rewards {meta['reward_names']}, not {list(rewards)}",
+                path=run_dir,
+                field="reward",
+                hint="resume with the same --reward flags, or start a new run",
+            )
+        rewards = list(meta["reward_names"])
+        encoder_from = meta.get("encoder_from", {}).get("run") if meta.get("encoder_from") else None
+    elif run_dir.exists():
+        if not overwrite:
+            raise OutputExistsError(
+                "run directory exists",
+                path=run_dir,
+                hint="pass --resume to continue it, --overwrite to replace it, or another -o",
+            )
+        shutil.rmtree(run_dir)
+    config.validate()
+    if config.threads:
+        torch.set_num_threads(int(config.threads))
+    reward_values, specs = read_rewards(dataset, rewards)
+
+    source = None
+    if encoder_from is not None:
+        source = load_run(encoder_from)
+        config = _check_encoder_compatible(config, source.config)
+
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    data = TrajectoryData.from_dataset(dataset, config.goal_source)
+    sampler = GoalSampler(data, reward_values, config)
+    model = build_model(config, sampler.head_names)
+    frames = frames_for(dataset, config.image_size, progress=progress)
+    if source is not None:
+        model.encoder.load_state_dict(source.model.encoder.state_dict())
+        feats = crop_features(source, frames, config.feature_crops, config.seed, cache_dir(dataset), progress)
+        batches: Any = FeatureBatches(sampler, feats, config, rng)
+    else:
+        batches = ImageBatches(sampler, frames, config, rng)
+    learner = IQLLearner(model, config, train_encoder=source is None)
+
+    start = 0
+    metrics_rows: list[dict[str, float]] = []
+    if resume and (run_dir / CHECKPOINT_FILE).is_file():
+        state = load_checkpoint(run_dir)
+        learner.load_state_dict(state["learner"])
+        rng.bit_generator.state = json.loads(state["rng"])
+        start = int(state["step"])
+        metrics_rows = [r for r in json.loads(state["metrics"]) if r["step"] <= start]
+    else:
+        run_dir.mkdir(parents=True, exist_ok=resume)
+        meta = {
+            "created_at": now_utc(),
+            "status": "training",
+            "step": 0,
+            "config": config.to_json(),
+            "reward_names": list(rewards),
+            "head_names": sampler.head_names,
+            "rewards": specs,
+            "dataset": {
+                "path": str(dataset.path.resolve()),
+                "fingerprint": dataset.fingerprint,
+                "num_frames": dataset.num_frames,
+                "name": dataset.meta.name,
+            },
+            "max_training_rho": sampler.goal_distance_percentile(99.0, seed=config.seed),
+            "encoder_from": None
+            if source is None
+            else {"run": str(source.run_dir.resolve()), "fingerprint": source.fingerprint},
+            "image_size": list(config.image_size),
+            "target_network": "Polyak copy of each head's twin Q on the current encoder's features",
+            "awr_convention": "weight = min(exp(beta * (Q - V)), awr_weight_cap)",
+        }
+        write_run_meta(run_dir, meta)
+    metrics = MetricsLog(run_dir / METRICS_FILE, metrics_rows)
+
+    def checkpoint(step: int) -> None:
+        save_checkpoint(
+            run_dir,
+            {
+                "step": step,
+                "learner": learner.state_dict(),
+                "rng": json.dumps(rng.bit_generator.state),
+                "metrics": json.dumps(metrics.rows),
+            },
+        )
+        metrics.write()
+        meta.update(step=step, status="complete" if step >= config.steps else "training", config=config.to_json())
+        write_run_meta(run_dir, meta)
+
+    end = config.steps if stop_after is None else min(config.steps, start + stop_after)
+    for _ in run_updates(
+        learner,
+        batches.next,
+        start,
+        end,
+        features_given=source is not None,
+        metrics=metrics,
+        on_checkpoint=checkpoint,
+        progress=progress,
+    ):
+        pass
+    if end == start:
+        checkpoint(start)
+    return run_dir

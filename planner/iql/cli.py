@@ -1,0 +1,104 @@
+"""``revind train``: goal-conditioned IQL heads per reward (plus the distance head) on a dataset."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import types
+import typing
+from typing import Any
+
+from planner.iql.config import PRESETS, IQLConfig, preset
+
+_SKIP = {"preset"}
+_SHORTCUTS = {"steps", "batch_size", "seed", "threads"}
+
+
+def _field_type(f: dataclasses.Field) -> Any:
+    hints = typing.get_type_hints(IQLConfig)
+    return hints[f.name]
+
+
+def _parser_for(tp: Any) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is tuple:
+        return lambda s: tuple(int(v) for v in s.split(","))
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)][0]
+        base = _parser_for(inner)
+        return lambda s: None if s.lower() == "none" else base(s)
+    return tp
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train goal-conditioned IQL value functions, one head per reward, plus the distance head",
+        description="Train V(s,g), Q(s,a,g) and pi(a|s,g) per reward on a shared encoder; every run also "
+        "trains the distance head (reward -1 per step). Config fields default to the preset.",
+    )
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("--reward", action="append", required=True, metavar="NAME", help="reward set (repeatable)")
+    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR")
+    p.add_argument("--preset", choices=PRESETS, default="cpu", help="hyperparameter preset (default: cpu)")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its last checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing RUN_DIR")
+    p.add_argument(
+        "--encoder-from",
+        metavar="RUN_DIR",
+        default=None,
+        help="train only the heads, on the frozen encoder of that run (cached crop features)",
+    )
+    p.add_argument("--no-progress", action="store_true")
+    for f in dataclasses.fields(IQLConfig):
+        if f.name in _SKIP:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        p.add_argument(
+            flag,
+            dest=f"cfg_{f.name}",
+            type=_parser_for(_field_type(f)),
+            default=None,
+            metavar=f.name.upper(),
+            help=argparse.SUPPRESS if f.name not in _SHORTCUTS else None,
+        )
+    p.epilog = "other config fields: " + ", ".join(
+        "--" + f.name.replace("_", "-") for f in dataclasses.fields(IQLConfig) if f.name not in _SKIP | _SHORTCUTS
+    )
+    p.set_defaults(func=_train)
+
+
+def config_from_args(args: argparse.Namespace) -> IQLConfig:
+    """The preset (or, with --resume, the run's stored config) with the flags given on top."""
+    if args.resume:
+        from planner.iql.run import read_run_meta
+
+        config = IQLConfig.from_json(read_run_meta(args.output)["config"])
+    else:
+        config = preset(args.preset)
+    changes = {
+        f.name: getattr(args, f"cfg_{f.name}")
+        for f in dataclasses.fields(IQLConfig)
+        if f.name not in _SKIP and getattr(args, f"cfg_{f.name}", None) is not None
+    }
+    return config.replace(**changes)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from planner.iql.train import train
+
+    config = config_from_args(args)
+    run_dir = train(
+        args.dataset,
+        args.reward,
+        args.output,
+        config,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        encoder_from=args.encoder_from,
+        progress=not args.no_progress and sys.stderr.isatty(),
+    )
+    print(f"trained {run_dir}: rewards {', '.join(args.reward) if not args.resume else '(resumed)'} + distance head")
+    return 0
