@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from datatools.bags.convert import BagOptions, convert_bags
@@ -148,6 +149,10 @@ def test_several_bags_sorted_by_name_workers_and_skip(tmp_path):
     two = convert_bags(srcs, tmp_path / "w2", workers=2, progress=False)
     a, b = Dataset(tmp_path / "w1"), Dataset(tmp_path / "w2")
     assert a.fingerprint == b.fingerprint and one.trajectories == two.trajectories == 2
+    for col in ("east", "north", "heading", "lat"):
+        ca, cb = (np.asarray(d.read_columns([col]).column(col).to_pylist(), float) for d in (a, b))
+        assert np.array_equal(ca, cb, equal_nan=True) and np.isfinite(ca).any() == (col != "heading")
+    assert a.origin == b.origin is not None
     trajs = a.read_columns(["traj_id"]).column("traj_id").to_pylist()
     assert trajs[0] == "a_first_s0000" and trajs[-1] == "b_second_s0000"
     # a broken bag among good ones: --on-error skip leaves it out entirely
@@ -168,3 +173,25 @@ def test_long_trajectories_are_cut_at_max_segment_frames(tmp_path):
     convert_bags([src], tmp_path / "ds", BagOptions(sync=SyncConfig(max_frames=8)), progress=False)
     t = Dataset(tmp_path / "ds").read_columns(["traj_id"]).column("traj_id").to_pylist()
     assert [t.count(x) for x in sorted(set(t))] == [8, 8, 5]
+
+
+def test_a_bag_failing_half_way_is_skipped_without_leaving_shards(tmp_path):
+    from datatools.bags.sync import SyncConfig
+
+    good = write_bag(make_drive(2.0), bag_path(tmp_path / "a", "rosbag1", "a_good"), "rosbag1")
+
+    def grow(k: int, m: Msg) -> Msg:
+        if k >= 30:  # after the first trajectories (8 frames each) have been written
+            return Msg(m.topic, m.msgtype, m.log_ns, {**m.fields, "data": sample_jpeg(k, (80, 60))})
+        return m
+
+    bad = write_bag(_with_images(make_drive(4.0), grow), bag_path(tmp_path / "b", "rosbag1", "b_bad"), "rosbag1")
+    options = BagOptions(sync=SyncConfig(max_frames=8))
+    for workers in (1, 2):
+        out = tmp_path / f"skip{workers}"
+        report = convert_bags([good, bad], out, options, on_error="skip", workers=workers, progress=False)
+        assert [s for s, _ in report.skipped] == [str(bad)] and "image size changes" in report.skipped[0][1]
+        alone = convert_bags([good], tmp_path / f"alone{workers}", options, progress=False)
+        ds = Dataset(out)
+        assert ds.fingerprint == Dataset(alone.output).fingerprint and ds.check() == []
+        assert sorted(p.name for p in (out / "frames").iterdir()) == ds.meta.shards
