@@ -2,7 +2,8 @@
 
 The bag: CompressedImage ~50 KB at 10 Hz, odometry at 50 Hz, GPS at 5 Hz, commands at 10 Hz, written with
 rosbags' ROS1 writer (and optionally the rosbag2 mcap writer) into /tmp. The floor: rosbags iterating and
-deserialising the same messages (every message of the four topics), nothing else. Our figure: the whole
+deserialising the same messages (every message of the four topics), nothing else (for ros1-profile MCAP,
+which rosbags does not read: the mcap reader with mcap-ros1-support's decoder). Our figure: the whole
 conversion to a dataset (defaults: 4 Hz frames). Target: <= 1.5x the floor.
 
 Peak RSS: each measurement is a fresh subprocess reporting its VmHWM (/proc/self/status) at the end, for the
@@ -72,6 +73,22 @@ hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startsw
 print(time.perf_counter() - t, time.process_time() - c, hwm, n)
 """
 
+# rosbags does not read ros1-profile MCAP: its floor is the mcap reader with mcap-ros1-support's decoder
+FLOOR_MCAP_ROS1 = """
+import sys, time
+from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
+topics = sys.argv[2].split(',')
+t = time.perf_counter()
+c = time.process_time()
+n = 0
+with open(sys.argv[1], 'rb') as f:
+    for _s, _c, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=topics):
+        n += 1
+hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM"))
+print(time.perf_counter() - t, time.process_time() - c, hwm, n)
+"""
+
 OURS = """
 import sys, time, shutil
 from pathlib import Path
@@ -93,11 +110,12 @@ def measure(code: str, *args: str) -> tuple[float, float, float, int]:
     return float(wall), float(cpu), int(hwm_kb) / 1024, int(count)
 
 
-def interleaved(repeat: int, bag: Path) -> tuple[list, list]:
+def interleaved(repeat: int, bag: Path, container: str) -> tuple[list, list]:
     """Floor and ours alternately, so both see the same load on a shared machine."""
     floors, ours = [], []
+    floor = FLOOR_MCAP_ROS1 if container == "mcap-ros1" else FLOOR
     for _ in range(repeat):
-        floors.append(measure(FLOOR, str(bag), ",".join(TOPICS)))
+        floors.append(measure(floor, str(bag), ",".join(TOPICS)))
         ours.append(measure(OURS, str(bag), str(WORK / "out")))
     return floors, ours
 
@@ -119,7 +137,7 @@ def main() -> None:
             bag = make_bag(images, container, jpegs)
             made = time.perf_counter() - t0
             size_mb = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())) / 2**20
-            floors, ours = interleaved(args.repeat, bag)
+            floors, ours = interleaved(args.repeat, bag, container)
             floor_s, floor_cpu = min(r[0] for r in floors), min(r[1] for r in floors)
             ours_s, ours_cpu = min(r[0] for r in ours), min(r[1] for r in ours)
             floor_rss, ours_rss = max(r[2] for r in floors), max(r[2] for r in ours)
