@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -115,7 +116,23 @@ def view_recording(
     cmd = [sys.executable, "-m", "rerun", str(path)]
     if serve:
         cmd += ["--serve-web", "--bind", bind, "--port", str(port), "--web-viewer-port", str(web_port)]
-    return subprocess.Popen(cmd, start_new_session=not serve)
+    # Its own process group: `python -m rerun` runs the viewer binary as a child, and stop_viewer must
+    # reach both (terminating only the wrapper leaves the server running).
+    return subprocess.Popen(cmd, start_new_session=True)
+
+
+def stop_viewer(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop a viewer started by :func:`view_recording` and every process it started."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # children that outlived the wrapper
 
 
 def web_viewer_url(port: int = 9876, web_port: int = 9090, host: str = "127.0.0.1") -> str:

@@ -30,7 +30,15 @@ import rerun.blueprint as rrb
 
 from datatools.errors import InputError
 from datatools.images import encode_jpeg
-from datatools.viz import colormap, entity_part, log_dataset, recording_file, view_recording, web_viewer_url
+from datatools.viz import (
+    colormap,
+    entity_part,
+    log_dataset,
+    recording_file,
+    stop_viewer,
+    view_recording,
+    web_viewer_url,
+)
 from planner.graph.errors import QueryError
 from planner.graph.search import Planner, SearchConfig
 from planner.graph.storage import Graph, load_graph
@@ -391,8 +399,7 @@ def _open_viewer(args: argparse.Namespace, path: Path) -> None:
         try:
             proc.wait()
         except KeyboardInterrupt:
-            proc.terminate()
-            proc.wait()
+            stop_viewer(proc)
 
 
 def _viz_dataset(args: argparse.Namespace) -> int:

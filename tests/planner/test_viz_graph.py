@@ -24,7 +24,14 @@ from datatools.geo import latlon_to_en
 from datatools.images import decode
 from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
-from datatools.viz import colormap, read_blueprint_views, read_recording, view_recording, web_viewer_url
+from datatools.viz import (
+    colormap,
+    read_blueprint_views,
+    read_recording,
+    stop_viewer,
+    view_recording,
+    web_viewer_url,
+)
 from planner.cli import main
 from planner.viz import log_graphs
 
@@ -282,5 +289,4 @@ def test_serve_hosts_a_finished_recording(lawn, tmp_path: Path) -> None:
         with urllib.request.urlopen(web_viewer_url(grpc_port, web_port), timeout=10) as page:
             assert b"web viewer" in page.read(4096)
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_viewer(proc)
