@@ -14,8 +14,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from datatools.bags import cli as bags_cli
 from datatools.dataset import Dataset
 from datatools.errors import DatasetError
+from datatools.synth import cli as synth_cli
 
 
 def bundled_recon_sample() -> Path:
@@ -38,7 +40,7 @@ def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     recon.add_argument("--json", action="store_true", help="print the report as JSON")
     recon.set_defaults(func=_convert_recon)
     # -- other converters register here (one line each: module.add_parser(convert_sub))
-    __import__("datatools.bags.cli", fromlist=["add_parser"]).add_parser(convert_sub)
+    bags_cli.add_parser(convert_sub)
 
     info = sub.add_parser("info", help="counts, columns, labels and rewards of a dataset")
     info.add_argument("dataset", metavar="DATASET")
@@ -46,6 +48,7 @@ def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     info.add_argument("--check", action="store_true", help="validate the whole dataset; exit 1 on problems")
     info.set_defaults(func=_info)
     # -- other datatools commands register here (one line each: module.add_parser(sub))
+    synth_cli.add_synth_parser(sub)
     return convert_sub
 
 
