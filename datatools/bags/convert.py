@@ -3,11 +3,13 @@
 Each source (a ``.bag``, ``.db3``, ``.mcap`` file or a rosbag2 folder) is one independent recording. Sources
 are sorted by name (their trajectory-id prefix); the trajectories of one source are its segments in
 recording order, ``<stem>_s0000``, ``<stem>_s0001``, ... (see :mod:`datatools.bags.sync` for the splits).
+Each source becomes one segment of shards (:meth:`~datatools.dataset.DatasetWriter.segment_writer`), so
+``--workers N`` converts N sources at once in worker processes that write their shards themselves.
 
 Memory: messages stream through the synchroniser, which holds a short window of images; a trajectory is
-held until it ends (the dataset writer takes whole trajectories), which ``--max-segment-frames`` bounds.
-With ``--workers N`` the sources are read in N processes, each spooling its finished trajectories to Arrow
-files next to the output; the parent writes them in source order.
+held until it ends (the dataset writer takes whole trajectories, and the heading fit needs all of it), its
+JPEGs packed into Arrow blocks as it grows. ``--max-segment-frames`` (default 2000 frames, ~100 MB of
+50 KB JPEGs) bounds that, which makes peak memory independent of the length of the bag.
 """
 
 from __future__ import annotations
@@ -371,9 +373,10 @@ def convert_one(
                 report.count_mismatch[t] = [promised, got]
     if report.frames == 0:
         raise BagError(
-            f"no frames: {stats.images} images, {stats.dropped_no_odom} without odometry within --tolerance",
+            f"no frames: {stats.images} images, {stats.dropped_no_odom} without odometry within --tolerance, "
+            f"{stats.duplicate_stamps} with a repeated stamp, {stats.dropped_short} in too short trajectories",
             path=path,
-            hint="check --odom-topic, raise --tolerance, or pass --clock log if the stamps are off",
+            hint="pass --clock log if the header stamps are off; else check --odom-topic or raise --tolerance",
         )
     return report
 

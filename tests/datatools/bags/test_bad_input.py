@@ -195,3 +195,17 @@ def test_a_bag_failing_half_way_is_skipped_without_leaving_shards(tmp_path):
         ds = Dataset(out)
         assert ds.fingerprint == Dataset(alone.output).fingerprint and ds.check() == []
         assert sorted(p.name for p in (out / "frames").iterdir()) == ds.meta.shards
+
+
+def test_odometry_on_another_clock_needs_the_log_clock(tmp_path, capsys):
+    msgs = []
+    for m in make_drive(3.0).messages:
+        if m.topic == "/odometry/filtered":  # stamped by a computer whose clock is 1000 s behind
+            h = {**m.fields["header"], "stamp": m.fields["header"]["stamp"] - 1000 * 10**9}
+            m = Msg(m.topic, m.msgtype, m.log_ns, {**m.fields, "header": h})
+        msgs.append(m)
+    src = write_bag(Drive(msgs), bag_path(tmp_path, "rosbag1"), "rosbag1")
+    out = tmp_path / "ds"
+    fails_cleanly(["convert", "bag", str(src), "-o", str(out)], capsys, out, "31 without odometry", "--clock log")
+    code, _, _ = run(["convert", "bag", str(src), "-o", str(out), "--clock", "log"], capsys)
+    assert code == 0 and Dataset(out).num_frames == 13
