@@ -38,6 +38,9 @@ def add_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument("--min-segment-frames", type=int, default=_DEFAULTS.min_frames, help="drop shorter trajectories")
     p.add_argument("--jpeg-quality", type=int, default=90, help="for raw and PNG images (JPEG passes through)")
     p.add_argument("--workers", type=int, default=1, help="processes over independent bags")
+    p.add_argument(
+        "--merge", action="store_true", help="the sources are one recording (split bags): read them as one stream"
+    )
     p.add_argument("--on-error", choices=["fail", "skip"], default="fail")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
     p.add_argument("--name", default=None, help="dataset name (default: the output folder's name)")
@@ -75,6 +78,7 @@ def _convert_bag(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.json and sys.stderr.isatty(),
         name=args.name,
+        merge=args.merge,
     )
     if args.json:
         out = {

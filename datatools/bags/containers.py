@@ -15,6 +15,7 @@ metadata afterwards (:attr:`Container.counts`).
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import sqlite3
 from abc import ABC, abstractmethod
@@ -416,6 +417,70 @@ class McapContainer(Container):
         return self._encodings[topic] == "ros1"
 
 
+class MergedContainer(Container):
+    """Several containers read as one recording (split bags, or bags recorded side by side).
+
+    Messages are merged on their recording times; a topic present in several parts must have one type and
+    one serialisation.
+    """
+
+    kind = "merged"
+
+    def __init__(self, parts: list[Container]) -> None:
+        super().__init__(parts[0].path)
+        self.parts = parts
+        self._owner: dict[str, Container] = {}
+        self._stack = contextlib.ExitStack()
+
+    def open(self) -> None:
+        for part in self.parts:
+            self._stack.enter_context(part)
+        self.kind = "merged(" + ",".join(p.kind for p in self.parts) + ")"
+        for part in self.parts:
+            for name, info in part.topics.items():
+                first = self._owner.setdefault(name, part)
+                if first is part:
+                    continue
+                if first.topics[name].msgtype != info.msgtype or first.is_ros1(name) != part.is_ros1(name):
+                    raise BagError(
+                        f"topic {name} is {first.topics[name].msgtype} in {first.path.name} "
+                        f"but {info.msgtype} in {part.path.name}",
+                        path=part.path,
+                        field=name,
+                        hint="merge only parts of one recording",
+                    )
+
+    def close(self) -> None:
+        self._stack.close()
+
+    @property
+    def fallback_used(self) -> bool:  # type: ignore[override]
+        return any(p.fallback_used for p in self.parts)
+
+    @fallback_used.setter
+    def fallback_used(self, value: bool) -> None:
+        pass
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        out: dict[str, TopicInfo] = {}
+        for name, owner in self._owner.items():
+            counts = [p.topics[name].count for p in self.parts if name in p.topics]
+            count = -1 if min(counts) < 0 else sum(counts)
+            out[name] = TopicInfo(name, owner.topics[name].msgtype, count)
+        return out
+
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
+        streams = [part.messages([t for t in topics if t in part.topics]) for part in self.parts]
+        yield from heapq.merge(*streams, key=lambda m: m[1])
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        return self._owner[topic].deserialize(topic, raw)
+
+    def is_ros1(self, topic: str) -> bool:
+        return self._owner[topic].is_ros1(topic)
+
+
 # ----------------------------------------------------------------------------------------- dispatch
 
 
@@ -459,3 +524,10 @@ def open_container(path: str | Path) -> Container:
             return RosbagsContainer(path, "mcap-ros2")
         return McapContainer(path, profile)
     raise BagError(f"unknown container type {suffix or '(no suffix)'!r}", path=path, hint="expected .bag, .db3, .mcap")
+
+
+def open_recording(paths: list[Path]) -> Container:
+    """One container, or several merged into one recording."""
+    if len(paths) == 1:
+        return open_container(paths[0])
+    return MergedContainer([open_container(p) for p in paths])

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from datatools import images
 from datatools.bags import messages as m
-from datatools.bags.containers import Container, open_container
+from datatools.bags.containers import Container, open_recording
 from datatools.bags.errors import BagError, SyncError
 from datatools.bags.sync import (
     NS,
@@ -329,12 +329,19 @@ Sink = Callable[[pa.Table, dict[str, Any], list[bytes]], None]
 
 
 def convert_one(
-    path: Path, options: BagOptions, sink: Sink, progress: bool = False, position: int | None = None
+    recording: Path | Sequence[Path],
+    options: BagOptions,
+    sink: Sink,
+    progress: bool = False,
+    position: int | None = None,
 ) -> BagReport:
-    """Read one bag and hand each finished trajectory to ``sink`` in order."""
-    report = BagReport(source=str(path))
+    """Read one recording (a bag, or several merged) and hand each finished trajectory to ``sink`` in order."""
+    parts = [recording] if isinstance(recording, Path) else list(recording)
+    path = parts[0]
+    report = BagReport(source=" + ".join(map(str, parts)))
     stem = bag_stem(path)
-    with open_container(path) as container:
+    source_name = "+".join(p.name for p in parts)
+    with open_recording(parts) as container:
         report.container = container.kind
         topics = container.topics
         choice = choose_topics(topics, options.topics, options.profile, path)
@@ -352,7 +359,7 @@ def convert_one(
         pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats, pack_jpegs)
         for frames in pipeline:
             traj_id = f"{stem}_s{report.trajectories:04d}"
-            table, summary, digests = segment_table(frames, traj_id, path.name, options)
+            table, summary, digests = segment_table(frames, traj_id, source_name, options)
             report.trajectories += 1
             report.frames += len(frames)
             frames.clear()
@@ -384,15 +391,15 @@ def convert_one(
 # ------------------------------------------------------------------------------------ many bags
 
 
-def first_fix(paths: Sequence[Path], options: BagOptions) -> tuple[float, float] | None:
-    """The first GPS fix of the first bag that has one: the dataset's origin for east/north.
+def first_fix(recordings: Sequence[list[Path]], options: BagOptions) -> tuple[float, float] | None:
+    """The first GPS fix of the first recording that has one: the dataset's origin for east/north.
 
     Fixed before any trajectory is written, so serial and parallel conversions give the same columns.
     """
-    for path in paths:
+    for parts in recordings:
         try:
-            with open_container(path) as container:
-                choice = choose_topics(container.topics, options.topics, options.profile, path)
+            with open_recording(parts) as container:
+                choice = choose_topics(container.topics, options.topics, options.profile, parts[0])
                 if choice.gps is None:
                     continue
                 decode = _decoders(container, choice)[choice.gps]
@@ -413,18 +420,18 @@ def _discard(segment: ShardSequenceWriter) -> None:
 
 
 def convert_to_segment(
-    path: Path, options: BagOptions, segment: ShardSequenceWriter, progress: bool = False
+    recording: list[Path], options: BagOptions, segment: ShardSequenceWriter, progress: bool = False
 ) -> tuple[SegmentResult | None, BagReport | RevindError]:
-    """Convert one bag into one segment of shards (in a worker process, or inline)."""
+    """Convert one recording into one segment of shards (in a worker process, or inline)."""
     try:
-        report = convert_one(path, options, segment.add_trajectory, progress)
+        report = convert_one(recording, options, segment.add_trajectory, progress)
         return segment.close(), report
     except RevindError as err:
         _discard(segment)
         return None, err
     except Exception as err:  # noqa: BLE001 - reported as one line, never a traceback
         _discard(segment)
-        return None, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=path)
+        return None, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=recording[0])
     except BaseException:
         _discard(segment)
         raise
@@ -440,18 +447,22 @@ def convert_bags(
     overwrite: bool = False,
     progress: bool = True,
     name: str | None = None,
+    merge: bool = False,
 ) -> BagConversionReport:
     """Convert bags (files or folders of them) into a new dataset at ``output``; atomic.
 
-    Each bag is one segment of shards (:meth:`DatasetWriter.segment_writer`), written inline or, with
-    ``workers`` > 1, in worker processes; the segments join the dataset in source order.
+    Each bag is one recording, or with ``merge`` all of them together are one (split bags, or bags recorded
+    side by side; messages merged on recording time). Each recording is one segment of shards
+    (:meth:`DatasetWriter.segment_writer`), written inline or, with ``workers`` > 1, in worker processes;
+    the segments join the dataset in source order.
     """
     options.validate()
     output = Path(output)
     if output.exists() and not overwrite:
         raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
     paths = find_sources(sources)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(paths)))
+    recordings = [paths] if merge else [[p] for p in paths]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(recordings)))
     skipped: list[tuple[str, str]] = []
     reports: list[BagReport] = []
     converter = {
@@ -461,6 +472,7 @@ def convert_bags(
         "sync": asdict(options.sync),
         "jpeg_quality": options.jpeg_quality,
         "order": "sources sorted by name",
+        "merged": merge,
     }
     with DatasetWriter(
         output,
@@ -468,14 +480,15 @@ def convert_bags(
         sources=[str(p) for p in paths],
         converter=converter,
         overwrite=overwrite,
-        origin=first_fix(paths, options),
+        origin=first_fix(recordings, options),
     ) as writer:
-        bar = tqdm(total=len(paths), unit="bag", desc="convert bag", disable=not progress or len(paths) == 1)
-        for path, (segment, result) in zip(paths, _segments(paths, options, workers, writer, progress), strict=True):
+        bar = tqdm(total=len(recordings), unit="bag", desc="convert bag", disable=not progress or len(recordings) == 1)
+        outcomes = _segments(recordings, options, workers, writer, progress)
+        for parts, (segment, result) in zip(recordings, outcomes, strict=True):
             bar.update(1)
             if isinstance(result, RevindError):
                 if on_error == "skip":
-                    skipped.append((str(path), result.one_line()))
+                    skipped.append((" + ".join(map(str, parts)), result.one_line()))
                     continue
                 raise result
             writer.add_segment(segment)  # type: ignore[arg-type]
@@ -494,15 +507,18 @@ def convert_bags(
 
 
 def _segments(
-    paths: Sequence[Path], options: BagOptions, workers: int, writer: DatasetWriter, progress: bool
+    recordings: Sequence[list[Path]], options: BagOptions, workers: int, writer: DatasetWriter, progress: bool
 ) -> Iterator[tuple[SegmentResult | None, BagReport | RevindError]]:
-    """(segment, report or error) per bag, in source order."""
+    """(segment, report or error) per recording, in source order."""
     if workers <= 1:
-        for i, p in enumerate(paths):
-            yield convert_to_segment(p, options, writer.segment_writer(i), progress and len(paths) == 1)
+        for i, parts in enumerate(recordings):
+            yield convert_to_segment(parts, options, writer.segment_writer(i), progress and len(recordings) == 1)
         return
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(convert_to_segment, p, options, writer.segment_writer(i)) for i, p in enumerate(paths)]
+        futures = [
+            pool.submit(convert_to_segment, parts, options, writer.segment_writer(i))
+            for i, parts in enumerate(recordings)
+        ]
         try:
             for fut in futures:
                 yield fut.result()

@@ -194,3 +194,36 @@ def test_bag_without_message_definitions_uses_the_default_types(bags, tmp_path):
     db.close()
     reference = _convert(bags["rosbag2-sqlite3"], tmp_path / "ref")
     assert _convert(db3, tmp_path / "out").fingerprint == reference.fingerprint
+
+
+def test_split_and_side_by_side_bags_merge_into_the_recording(drive, tmp_path):
+    from tests.datatools.bags.bagfiles import Drive
+
+    (tmp_path / "whole").mkdir()
+    whole = write_bag(drive, tmp_path / "whole" / "drive_0.bag", "rosbag1")
+    reference = _convert(whole, tmp_path / "ref")
+    half = sorted(m.log_ns for m in drive.messages)[len(drive.messages) // 2]
+    split = tmp_path / "split"
+    split.mkdir()
+    parts = [
+        write_bag(Drive([m for m in drive.messages if m.log_ns < half]), split / "drive_0.bag", "rosbag1"),
+        write_bag(Drive([m for m in drive.messages if m.log_ns >= half]), split / "drive_1.bag", "rosbag1"),
+    ]
+    convert_bags(parts, tmp_path / "merged", merge=True, progress=False)
+    assert Dataset(tmp_path / "merged").fingerprint == reference.fingerprint
+    side = tmp_path / "side"
+    side.mkdir()
+    cams = [m for m in drive.messages if m.topic == IMAGE_TOPIC]
+    rest = [m for m in drive.messages if m.topic != IMAGE_TOPIC]
+    parts = [
+        write_bag(Drive(cams), side / "drive_0.bag", "rosbag1"),
+        write_bag(Drive(rest), side / "drive_1.bag", "rosbag1"),
+    ]
+    convert_bags(parts, tmp_path / "side-out", merge=True, progress=False)
+    assert Dataset(tmp_path / "side-out").fingerprint == reference.fingerprint
+    # one topic in ROS1 in one part and CDR in the other cannot be one recording
+    mixed = tmp_path / "mixed"
+    ros2 = write_bag(Drive(rest), bag_path(mixed, "mcap-ros2", "drive_1"), "mcap-ros2")
+    ros1 = write_bag(Drive(rest), mixed / "drive_0.bag", "rosbag1")
+    with pytest.raises(BagError, match="merge only parts of one recording"):
+        convert_bags([ros1, ros2], tmp_path / "mixed-out", merge=True, progress=False)
