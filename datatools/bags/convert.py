@@ -41,7 +41,7 @@ from datatools.bags.sync import (
     split_on_gaps,
     split_on_stops,
 )
-from datatools.bags.topics import TopicChoice, choose_topics
+from datatools.bags.topics import ROLES, TopicChoice, choose_topics
 from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter
 from datatools.errors import OutputExistsError, RevindError
 from datatools.world_frame import WorldFrameConfig, derive_heading
@@ -205,8 +205,9 @@ def _frame_stream(
             else:
                 yield from matcher.push(role, t, log_ns, value)
         except RevindError as err:
-            if err.path is None:
-                err = type(err)(err.problem, path=container.path, field=err.field or topic, hint=err.hint)
+            if err.path is None:  # name the bag and the topic (the matcher knows roles only)
+                field = topic if err.field in (None, *ROLES) else err.field
+                err = type(err)(err.problem, path=container.path, field=field, hint=err.hint)
             raise err from None
     tick(n % 256)
     yield from matcher.finish()

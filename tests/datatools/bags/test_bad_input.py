@@ -112,7 +112,11 @@ def test_image_stamps_out_of_order(tmp_path, capsys):
     src = write_bag(_with_images(make_drive(3.0), swap), bag_path(tmp_path, "rosbag2-sqlite3"), "rosbag2-sqlite3")
     out = tmp_path / "ds"
     fails_cleanly(
-        ["convert", "bag", str(src), "-o", str(out)], capsys, out, "stamps go back in time", "--clock log", str(src)
+        ["convert", "bag", str(src), "-o", str(out)],
+        capsys,
+        out,
+        f"{src}: {IMAGE_TOPIC}: image stamps go back in time at image 13",
+        "--clock log",
     )
     code, _, _ = run(["convert", "bag", str(src), "-o", str(out), "--clock", "log"], capsys)
     assert code == 0 and Dataset(out).num_frames > 0
