@@ -1,27 +1,287 @@
-"""``revind demo``: the main job, end to end, on the embedded default data."""
+"""``revind demo``: the main job, end to end, on the embedded default.
+
+Synthesize a small world (a training world of exploration drives, a held-out world of traversals),
+convert both to datasets, label grass and sunny with the HSV presets, build the rewards, train IQL
+(``cpu`` preset: distance head + grass + sunny), build one graph per reward over the held-out world's
+traversals, plan the same start/goal pairs under each reward, score each route against the world's true
+terrain, write rerun recordings and print one table row per reward.
+
+Every stage runs the same code as its ``revind`` command. Stages whose output exists are reused, so a
+killed demo re-run with the same ``-o`` resumes; ``--fresh`` starts over. ``--preset tiny`` makes a
+seconds-long version for tests and notebooks.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
+import sys
 import tempfile
+import time
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
 from datatools.recon import convert_recon
 
+REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """Sizes of one demo run."""
+
+    synth_preset: str = "demo"
+    train_steps: int | None = None
+    """IQL updates; None keeps the ``cpu`` preset's."""
+    pairs: int = 24
+    """Start/goal pairs planned under every reward."""
+    bins: tuple[tuple[float, float], ...] = ((50.0, 150.0), (150.0, 500.0))
+    seed: int = 0
+    workers: int | None = None
+
+
+SETTINGS = {
+    "demo": DemoSettings(),
+    "tiny": DemoSettings(synth_preset="tiny", train_steps=60, pairs=4, bins=((5.0, 40.0), (40.0, 120.0))),
+}
+
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    demo = sub.add_parser("demo", help="run the main job end to end on the bundled data")
+    demo = sub.add_parser("demo", help="run the main job end to end on the embedded default")
     demo.add_argument("-o", "--output", default=None, metavar="DIR", help="where to write (default: a temp dir)")
+    demo.add_argument("--preset", choices=sorted(SETTINGS), default="demo", help="demo (default) or tiny (tests)")
+    demo.add_argument("--steps", type=int, default=None, help="IQL updates (default: the cpu preset's)")
+    demo.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    demo.add_argument("--fresh", action="store_true", help="redo every stage even if its output exists")
+    demo.add_argument("--recon-only", action="store_true", help="only convert and describe the bundled RECON sample")
+    demo.add_argument("--json", action="store_true", help="print the route table as JSON")
     demo.set_defaults(func=run_demo)
+
+
+def _stage(name: str, started: float) -> None:
+    print(f"[{time.perf_counter() - started:6.1f} s] {name}", file=sys.stderr, flush=True)
+
+
+def _cli(argv: list[str]) -> Any:
+    """Run one ``revind`` subcommand in-process (the same parser and handler as the command line)."""
+    from planner.cli import build_parser
+
+    args = build_parser().parse_args(argv)
+    return args.func(args)
 
 
 def run_demo(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(tempfile.mkdtemp(prefix="revind-demo-"))
+    if args.fresh and out.exists():
+        shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.recon_only:
+        return _recon_sample(out)
+    settings = replace(SETTINGS[args.preset], workers=args.workers)
+    if args.steps is not None:
+        settings = replace(settings, train_steps=args.steps)
+    table = run_pipeline(out, settings)
+    if args.json:
+        print(json.dumps(table, indent=2))
+    else:
+        print(format_table(table))
+    return 0
+
+
+def _recon_sample(out: Path) -> int:
     dataset_dir = out / "recon_sample"
     report = convert_recon([bundled_recon_sample()], dataset_dir, overwrite=True, progress=False)
     print(f"converted the bundled RECON sample: {report.trajectories} trajectories, {report.frames} frames")
     print(format_info(Dataset(dataset_dir).info()))
     return 0
+
+
+def _files_of(synth_dir: Path, split: str, kind: str) -> list[Path]:
+    manifest = json.loads((synth_dir / "synth.json").read_text())
+    return [
+        synth_dir / "hdf5" / f["file"]
+        for w in manifest["worlds"]
+        if w["split"] == split
+        for f in w["files"]
+        if f["kind"] == kind
+    ]
+
+
+def _heldout_world(synth_dir: Path) -> Path:
+    manifest = json.loads((synth_dir / "synth.json").read_text())
+    world = next(w for w in manifest["worlds"] if w["split"] == "heldout")
+    return synth_dir / world["world_file"]
+
+
+def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
+    """Every stage of the demo under ``out``; returns the route table (per reward)."""
+    started = time.perf_counter()
+    workers = [] if settings.workers is None else ["--workers", str(settings.workers)]
+    synth_dir = out / "synth"
+    if not (synth_dir / "synth.json").is_file():
+        _stage(f"synthesize the {settings.synth_preset} world", started)
+        _cli(["synth", str(synth_dir), "--preset", settings.synth_preset, "--seed", str(settings.seed), *workers])
+    datasets = {"train": (out / "train", "train", "exploration"), "target": (out / "target", "heldout", "traversal")}
+    for key, (path, split, kind) in datasets.items():
+        if not (path / "dataset.json").is_file():
+            _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
+            files = _files_of(synth_dir, split, kind)
+            convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
+        for label in ("grass", "sunny"):
+            _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
+        for name, spec in REWARD_SPECS.items():
+            _cli(["reward", str(path), "--name", name, "--spec", spec])
+    _stage("labels and rewards done", started)
+
+    run_dir = out / "run"
+    if _run_status(run_dir) != "complete":
+        _stage("train IQL (cpu preset): distance head + grass + sunny", started)
+        steps = [] if settings.train_steps is None else ["--steps", str(settings.train_steps)]
+        resume = ["--resume"] if _run_status(run_dir) == "training" else ["--overwrite"]
+        _cli(
+            [
+                "train",
+                str(out / "train"),
+                "--reward",
+                "grass",
+                "--reward",
+                "sunny",
+                "-o",
+                str(run_dir),
+                "--preset",
+                "cpu",
+                *resume,
+                *steps,
+            ]
+        )
+    graph_dir = out / "graph"
+    if not (graph_dir / "graph.json").is_file():
+        _stage("build the graphs over the held-out traversals", started)
+        _cli(["graph", "build", str(out / "target"), "--run", str(run_dir), "-o", str(graph_dir), "--overwrite"])
+
+    _stage("plan the same pairs under each reward and score them on the true terrain", started)
+    rows = plan_routes(graph_dir, _heldout_world(synth_dir), settings)
+    (out / "routes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    table = route_table(rows)
+
+    _stage("write rerun recordings", started)
+    from datatools.viz import log_dataset
+    from planner.viz import log_graphs
+
+    log_dataset(
+        out / "train",
+        out / "train.rrd",
+        labels=["grass", "sunny"],
+        rewards=["grass", "sunny"],
+        every=5,
+        ground_truth=synth_dir / "ground_truth.parquet",
+        overwrite=True,
+    )
+    pairs = sorted({(r["start_node"], r["goal_node"]) for r in rows})[:6]
+    log_graphs(
+        [graph_dir],
+        out / "graph.rrd",
+        plans=_plan_endpoints(graph_dir, pairs),
+        world=_heldout_world(synth_dir),
+        overwrite=True,
+    )
+    table["wall_time_s"] = round(time.perf_counter() - started, 1)
+    table["output"] = str(out)
+    _stage(f"done: {out}", started)
+    return table
+
+
+def _run_status(run_dir: Path) -> str | None:
+    from planner.iql.run import read_run_meta
+
+    if not run_dir.is_dir():
+        return None
+    try:
+        return read_run_meta(run_dir).get("status")
+    except Exception:  # noqa: BLE001 - an unreadable run is redone
+        return None
+
+
+def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
+    from datatools.synth.world import World
+    from planner.graph.model import DISTANCE_GRAPH
+    from planner.graph.navigate import planned_route_truth, sample_pairs
+    from planner.graph.search import Planner, load_model_for
+    from planner.graph.storage import load_graph
+
+    graph = load_graph(graph_dir)
+    planner = Planner(graph, load_model_for(graph))
+    world = World.load(world_file)
+    rng = np.random.default_rng(settings.seed)
+    pairs = sample_pairs(planner, settings.pairs, rng, settings.bins)
+    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    return planned_route_truth(planner, world, pairs, rewards)
+
+
+def _plan_endpoints(
+    graph_dir: Path, pairs: list[tuple[int, int]]
+) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    from planner.graph.storage import load_graph
+
+    g = load_graph(graph_dir)
+    return [((float(g.lat[a]), float(g.lon[a])), (float(g.lat[b]), float(g.lon[b]))) for a, b in pairs]
+
+
+def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per reward, over the pairs every reward could plan: mean route length and true fractions."""
+    from planner.graph.model import DISTANCE_GRAPH
+
+    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE_GRAPH, r))
+    by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        if r.get("planned"):
+            by_pair.setdefault((r["start_node"], r["goal_node"]), {})[r["reward"]] = r
+    common = [p for p in by_pair.values() if all(rw in p for rw in rewards)]
+    table: dict[str, Any] = {
+        "pairs_planned_by_all": len(common),
+        "pairs_sampled": len({(r["start_node"], r["goal_node"]) for r in rows}),
+        "rewards": {},
+    }
+    for rw in rewards:
+        mine = [p[rw] for p in common]
+        entry = {
+            "route_length_m": float(np.mean([m["route_length_m"] for m in mine])) if mine else None,
+            "true_grass_fraction": float(np.mean([m["grass_fraction"] for m in mine])) if mine else None,
+            "true_sunny_fraction": float(np.mean([m["sun_fraction"] for m in mine])) if mine else None,
+        }
+        if mine and rw != DISTANCE_GRAPH:
+            entry["grass_gain_over_distance"] = float(
+                np.mean([p[rw]["grass_fraction"] - p[DISTANCE_GRAPH]["grass_fraction"] for p in common])
+            )
+            entry["sunny_gain_over_distance"] = float(
+                np.mean([p[rw]["sun_fraction"] - p[DISTANCE_GRAPH]["sun_fraction"] for p in common])
+            )
+        table["rewards"][rw] = entry
+    return table
+
+
+def format_table(table: dict[str, Any]) -> str:
+    def f(v: float | None, fmt: str) -> str:
+        width = int(fmt.lstrip("+").split(".")[0])
+        return "-".rjust(width) if v is None else format(v, fmt)
+
+    lines = [
+        f"routes planned under every reward on {table['pairs_planned_by_all']} of {table['pairs_sampled']} "
+        "start/goal pairs of the held-out world (true terrain from the world rasters)",
+        f"{'reward':<10} {'length m':>9} {'grass':>7} {'sunny':>7} {'grass vs dist':>14} {'sunny vs dist':>14}",
+    ]
+    for rw, e in table["rewards"].items():
+        lines.append(
+            f"{rw:<10} {f(e['route_length_m'], '9.1f')} {f(e['true_grass_fraction'], '7.2f')} "
+            f"{f(e['true_sunny_fraction'], '7.2f')} {f(e.get('grass_gain_over_distance'), '+14.2f')} "
+            f"{f(e.get('sunny_gain_over_distance'), '+14.2f')}"
+        )
+    if "wall_time_s" in table:
+        lines.append(f"wall time {table['wall_time_s']:.0f} s; everything is in {table['output']}")
+    return "\n".join(lines)
