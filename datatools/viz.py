@@ -13,6 +13,7 @@ Entity layout (what the default blueprint shows)::
     collision                    Scalars: 1 at a collision step, 0 elsewhere
     velocity/linear|angular      Scalars: commanded velocities
     map/track                    GeoLineStrings (static): the GPS track, runs coloured by a label
+    map/true_track               GeoLineStrings (static): the noise-free track (synthetic worlds)
     map/collisions               GeoPoints (static): where collisions happened
     map/robot                    GeoPoints per frame: the robot's GPS position
     odometry/<traj_id>/path      LineStrips3D (static): the odometry track of one trajectory
@@ -263,6 +264,54 @@ def colored_runs(
     return strips, colormap(np.where(lv < 0, np.nan, (lv + 0.5) / TRACK_COLOR_LEVELS))
 
 
+# ------------------------------------------------------------------------------ synthetic provenance
+
+SYNTH_MANIFEST = "synth.json"
+GROUND_TRUTH_FILE = "ground_truth.parquet"
+GROUND_TRUTH_POSE = ("timestamp", "x", "y", "yaw", "lat", "lon")
+"""Ground-truth columns that are the true pose, not a per-frame quantity to plot (lat/lon: the true track)."""
+
+
+@dataclass
+class SynthSource:
+    """The ``revind synth`` output a dataset was converted from (found through its source files)."""
+
+    root: Path
+    manifest: dict[str, Any]
+
+    @property
+    def ground_truth(self) -> Path:
+        return self.root / GROUND_TRUTH_FILE
+
+    def world_files(self) -> dict[str, Path]:
+        """traj_id -> the world.npz its drive was recorded in."""
+        out: dict[str, Path] = {}
+        for w in self.manifest.get("worlds", []):
+            for f in w.get("files", []):
+                out[str(f["traj_id"])] = self.root / w["world_file"]
+        return out
+
+
+def find_synth_source(dataset: Dataset) -> SynthSource | None:
+    """The synth output folder holding the dataset's source HDF5 files (``OUT/hdf5/*.hdf5`` next to
+    ``OUT/synth.json``), or None when the dataset did not come from the synthetic world."""
+    import json
+
+    for src in dataset.meta.sources[:1] + dataset.meta.sources[-1:]:
+        path = Path(src)
+        for folder in (path.parent, path.parent.parent):
+            manifest = folder / SYNTH_MANIFEST
+            if not manifest.is_file():
+                continue
+            try:
+                data = json.loads(manifest.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            if isinstance(data, dict) and data.get("format") == "revind-synth":
+                return SynthSource(folder, data)
+    return None
+
+
 # ------------------------------------------------------------------------------------- the dataset
 
 
@@ -358,11 +407,12 @@ def log_rewards(rec: rr.RecordingStream, view: DatasetView, names: Sequence[str]
     return out
 
 
-def read_ground_truth(path: str | Path, view: DatasetView) -> dict[str, np.ndarray]:
+def read_ground_truth(path: str | Path, view: DatasetView, *, keep_pose: bool = False) -> dict[str, np.ndarray]:
     """Numeric columns of a synthetic world's ground-truth table, aligned with the view's frames.
 
     The table is keyed by ``traj_id`` + ``step`` (or ``source_file`` + ``step``, matched against the
-    dataset's ``source_file`` column); frames it does not cover get NaN.
+    dataset's ``source_file`` column); frames it does not cover get NaN. The true pose columns
+    (:data:`GROUND_TRUTH_POSE`) are left out unless ``keep_pose``.
     """
     path = Path(path)
     if not path.is_file():
@@ -402,6 +452,8 @@ def read_ground_truth(path: str | Path, view: DatasetView) -> dict[str, np.ndarr
     for f in table.schema:
         if f.name in ("traj_id", "source_file", "step"):
             continue
+        if f.name in GROUND_TRUTH_POSE and not keep_pose:
+            continue
         if not (pa.types.is_floating(f.type) or pa.types.is_integer(f.type) or pa.types.is_boolean(f.type)):
             continue
         col = table.column(f.name).to_numpy(zero_copy_only=False).astype(np.float64)
@@ -409,9 +461,23 @@ def read_ground_truth(path: str | Path, view: DatasetView) -> dict[str, np.ndarr
     return out
 
 
-def log_ground_truth(rec: rr.RecordingStream, view: DatasetView, truth: dict[str, np.ndarray]) -> None:
-    for name, values in truth.items():
-        send_scalars(rec, f"ground_truth/{entity_part(name)}", view.rows, values, view.timestamps, name=f"true {name}")
+def log_ground_truth(rec: rr.RecordingStream, view: DatasetView, truth: dict[str, np.ndarray]) -> list[str]:
+    """Each ground-truth column as a series ``ground_truth/<column>``; the true (noise-free) track on the
+    map as ``map/true_track`` when the truth has lat/lon. Returns the series logged."""
+    series = [name for name in truth if name not in GROUND_TRUTH_POSE]
+    for name in series:
+        send_scalars(
+            rec, f"ground_truth/{entity_part(name)}", view.rows, truth[name], view.timestamps, name=f"true {name}"
+        )
+    if "lat" in truth and "lon" in truth:
+        strips, _ = colored_runs(truth["lat"], truth["lon"], view["traj_id"], None)
+        if strips:
+            rec.log(
+                "map/true_track",
+                rr.GeoLineStrings(lat_lon=strips, colors=[(255, 255, 255, 160)], radii=-1.0),
+                static=True,
+            )
+    return series
 
 
 def log_collisions_and_velocity(rec: rr.RecordingStream, view: DatasetView) -> int:
@@ -462,15 +528,16 @@ def log_odometry(rec: rr.RecordingStream, view: DatasetView) -> int:
     return count
 
 
-def dataset_blueprint(labels: Sequence[str], rewards: Sequence[str], has_truth: bool) -> rrb.Blueprint:
+LABEL_TRUTH = ("grass", "sunny", "paved", "fp_grass", "fp_sunny", "fp_pavement", "under_grass", "under_sunny")
+"""Ground-truth series shown beside the labels (what an HSV label of the camera footprint should say)."""
+
+
+def dataset_blueprint(labels: Sequence[str], rewards: Sequence[str], truth: Sequence[str]) -> rrb.Blueprint:
     """Camera and odometry on the left, the GPS map in the middle, the time series on the right."""
-    series = [
-        rrb.TimeSeriesView(
-            origin="/",
-            contents=["labels/**", "ground_truth/**"],
-            name="labels and ground truth" if has_truth else "labels",
-        )
-    ]
+    beside = [f"ground_truth/{entity_part(c)}" for c in truth if c in LABEL_TRUTH]
+    series = [rrb.TimeSeriesView(origin="/", contents=["labels/**", *beside], name="labels")]
+    if truth:
+        series.append(rrb.TimeSeriesView(origin="ground_truth", name="ground truth"))
     if rewards:
         series.append(rrb.TimeSeriesView(origin="rewards", name="rewards"))
     series.append(rrb.TimeSeriesView(origin="/", contents=["collision", "velocity/**"], name="collisions, velocity"))
@@ -498,6 +565,7 @@ class DatasetRecordingSummary:
     labels: list[str]
     rewards: list[str]
     ground_truth: list[str]
+    ground_truth_path: Path | None
     collisions: int
     color_by: str | None
 
@@ -514,7 +582,7 @@ def log_dataset(
     rewards: Sequence[str] | None = None,
     traj: Sequence[str] | None = None,
     every: int = 1,
-    ground_truth: str | Path | None = None,
+    ground_truth: str | Path | None = "auto",
     color_by: str | None = None,
     overwrite: bool = False,
 ) -> DatasetRecordingSummary:
@@ -522,7 +590,8 @@ def log_dataset(
 
     ``labels``/``rewards``: the sets to show (None: all of them; unknown or stale names raise
     DatasetError). ``traj``: only these trajectories. ``every``: one camera image per ``every`` steps (0: no
-    images). ``ground_truth``: a synthetic world's ground_truth.parquet. ``color_by``: the label that
+    images). ``ground_truth``: a synthetic world's ground_truth.parquet; ``"auto"`` (default) finds it when
+    the dataset was converted from a ``revind synth`` output; None: none. ``color_by``: the label that
     colours the GPS track (default: the first label shown).
     """
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
@@ -540,9 +609,11 @@ def log_dataset(
             field="--color-by",
         )
     view = select_frames(ds, traj)
-    truth = read_ground_truth(ground_truth, view) if ground_truth is not None else {}
+    truth_path = _ground_truth_path(ds, ground_truth)
+    truth = read_ground_truth(truth_path, view, keep_pose=True) if truth_path is not None else {}
+    truth_series = [c for c in truth if c not in GROUND_TRUTH_POSE]
     with recording_file(path_rrd, overwrite=overwrite) as rec:
-        rec.send_blueprint(dataset_blueprint(label_names, reward_names, bool(truth)))
+        rec.send_blueprint(dataset_blueprint(label_names, reward_names, truth_series))
         label_values = log_labels(rec, view, label_names)
         log_rewards(rec, view, reward_names)
         log_ground_truth(rec, view, truth)
@@ -558,10 +629,20 @@ def log_dataset(
         trajectories=trajectories,
         labels=label_names,
         rewards=reward_names,
-        ground_truth=list(truth),
+        ground_truth=truth_series,
+        ground_truth_path=truth_path,
         collisions=collisions,
         color_by=color_by,
     )
+
+
+def _ground_truth_path(dataset: Dataset, ground_truth: str | Path | None) -> Path | None:
+    if ground_truth is None:
+        return None
+    if isinstance(ground_truth, str) and ground_truth == "auto":
+        synth = find_synth_source(dataset)
+        return synth.ground_truth if synth is not None and synth.ground_truth.is_file() else None
+    return Path(ground_truth)
 
 
 # ------------------------------------------------------------------------------------- reading back

@@ -6,7 +6,7 @@ A graph recording holds, per graph directory ``<g>`` and reward ``<r>`` (all sta
     map/<g>/nodes                 GeoPoints: the nodes at their GPS positions
     map/<g>/<r>/edges             GeoLineStrings: one per edge, coloured by its cost per step (cost / d)
     map/<g>/<r>/routes            GeoLineStrings: the routes planned under <r>, one per --plan pair
-    overhead/image                EncodedImage: a synthetic world's overhead map (with ``world=``)
+    overhead/<g>/image            EncodedImage: the overhead map of the synthetic world <g> was built in
     overhead/<g>/<r>/routes       LineStrips2D: the same routes in the overhead map's pixels
     routes                        TextDocument: the table of routes (length, true grass/sunny fractions)
 
@@ -236,7 +236,7 @@ def log_overhead(
     routes: Sequence[RouteSummary],
     rewards: Sequence[str],
 ) -> None:
-    rec.log("overhead/image", rr.EncodedImage(contents=overhead.jpeg, media_type="image/jpeg"), static=True)
+    rec.log(f"overhead/{key}/image", rr.EncodedImage(contents=overhead.jpeg, media_type="image/jpeg"), static=True)
     for i, reward in enumerate(rewards):
         strips = [
             overhead.to_px(world.latlon_to_world(r.latlon))
@@ -251,24 +251,65 @@ def log_overhead(
             )
 
 
-def graphs_blueprint(keys: Sequence[str], rewards: Sequence[str], has_world: bool, has_routes: bool) -> rrb.Blueprint:
-    """One map per reward side by side; the overhead maps under them; graph views and the table in tabs."""
+def graphs_blueprint(
+    keys: Sequence[str], rewards: Sequence[str], world_keys: Sequence[str], has_routes: bool
+) -> rrb.Blueprint:
+    """One map per reward side by side; under them the overhead maps (one row per graph on a synthetic
+    world, one view per reward); graph views and the routes table in tabs."""
     maps = []
-    overheads = []
     for reward in rewards:
         part = entity_part(reward)
         contents = [f"map/{k}/nodes" for k in keys] + [f"map/{k}/{part}/**" for k in keys]
         maps.append(rrb.MapView(origin="map", contents=contents, name=f"{reward}: edges and routes"))
-        if has_world:
-            over = ["overhead/image"] + [f"overhead/{k}/{part}/**" for k in keys]
-            overheads.append(rrb.Spatial2DView(origin="overhead", contents=over, name=f"{reward}: overhead"))
     rows: list[Any] = [rrb.Horizontal(*maps)]
-    if overheads:
-        rows.append(rrb.Horizontal(*overheads))
+    for k in world_keys:
+        over = [
+            rrb.Spatial2DView(
+                origin=f"overhead/{k}",
+                contents=[f"overhead/{k}/image", f"overhead/{k}/{entity_part(r)}/**"],
+                name=f"{reward_label(k, r, keys)}: overhead",
+            )
+            for r in rewards
+        ]
+        rows.append(rrb.Horizontal(*over))
     if has_routes:
         rows.append(rrb.TextDocumentView(origin="routes", name="routes"))
     graph_views = [rrb.GraphView(origin=f"graph/{k}/{entity_part(r)}", name=f"{k} {r}") for k in keys for r in rewards]
     return rrb.Blueprint(rrb.Tabs(rrb.Vertical(*rows, name="routes by reward"), *graph_views), collapse_panels=False)
+
+
+def reward_label(key: str, reward: str, keys: Sequence[str]) -> str:
+    return reward if len(keys) == 1 else f"{key} {reward}"
+
+
+def find_world_file(graph: Graph) -> Path | None:
+    """The synthetic world a graph was built in: through graph.json's dataset, the synth output it was
+    converted from, and the world most of the graph's nodes were recorded in. None for other graphs."""
+    from collections import Counter
+
+    from datatools.dataset import META_FILE, Dataset
+    from datatools.viz import find_synth_source
+
+    ds_path = (graph.meta.get("dataset") or {}).get("path")
+    if not ds_path or not (Path(ds_path) / META_FILE).is_file():
+        return None
+    synth = find_synth_source(Dataset(ds_path))
+    if synth is None:
+        return None
+    files = synth.world_files()
+    counts = Counter(files[t] for t in graph.nodes.column("traj_id").to_pylist() if t in files)
+    if not counts:
+        return None
+    path = counts.most_common(1)[0][0]
+    return path if path.is_file() else None
+
+
+def _load_world(world: Any) -> Any:
+    if hasattr(world, "terrain"):
+        return world
+    from datatools.synth.world import World
+
+    return World.load(Path(world))
 
 
 def _graph_keys(graphs: Sequence[Graph]) -> list[str]:
@@ -288,21 +329,31 @@ def log_graphs(
     *,
     plans: Sequence[tuple[LatLon, LatLon]] = (),
     rewards: Sequence[str] | None = None,
-    world: Any | str | Path | None = None,
+    world: Any | str | Path | None = "auto",
     max_join_m: float = 50.0,
     overwrite: bool = False,
 ) -> GraphRecordingSummary:
     """Write a recording of graph directories, with the routes of ``plans`` (start, goal lat/lon pairs)
-    under each reward drawn side by side; ``world`` (a synthetic ``World`` or its .npz) adds the overhead
-    map and the routes' true grass/sunny fractions. ``rewards``: the graphs' rewards to show (default all)."""
+    under each reward drawn side by side. ``world``: a synthetic ``World`` or its .npz, for every graph;
+    ``"auto"`` (default): each graph's own world where it was built from ``revind synth`` data
+    (:func:`find_world_file`); None: none. A world adds the overhead map with the routes on it and the
+    routes' true grass/sunny fractions. ``rewards``: the graphs' rewards to show (default all)."""
     if not graph_dirs:
         raise InputError("no graph directory given", field="GRAPH_DIR")
     graphs = [load_graph(p) for p in graph_dirs]
-    if world is not None and not hasattr(world, "terrain"):
-        from datatools.synth.world import World
-
-        world = World.load(Path(world))
     keys = _graph_keys(graphs)
+    loaded: dict[str, Any] = {}
+    worlds: list[Any] = []
+    for g in graphs:
+        if isinstance(world, str) and world == "auto":
+            found = find_world_file(g)
+            if found is not None and str(found) not in loaded:
+                loaded[str(found)] = _load_world(found)
+            worlds.append(loaded[str(found)] if found is not None else None)
+        else:
+            if world is not None and "given" not in loaded:
+                loaded["given"] = _load_world(world)
+            worlds.append(loaded.get("given"))
     all_rewards: list[str] = []
     for g in graphs:
         all_rewards += [r for r in g.rewards if r not in all_rewards]
@@ -313,19 +364,19 @@ def log_graphs(
     routes: list[RouteSummary] = []
     edges: dict[str, dict[str, int]] = {}
     reward_map: dict[str, list[str]] = {}
-    overhead = overhead_map(world) if world is not None else None
+    overheads = {id(w): overhead_map(w) for w in worlds if w is not None}
+    world_keys = [k for k, w in zip(keys, worlds, strict=True) if w is not None]
     with recording_file(path_rrd, overwrite=overwrite) as rec:
-        rec.send_blueprint(graphs_blueprint(keys, shown, world is not None, bool(plans)))
-        for g, key in zip(graphs, keys, strict=True):
+        rec.send_blueprint(graphs_blueprint(keys, shown, world_keys, bool(plans)))
+        for g, key, g_world in zip(graphs, keys, worlds, strict=True):
             g_rewards = [r for r in shown if r in g.rewards]
             reward_map[key] = g_rewards
             edges[key] = log_graph(rec, g, key, g_rewards)
             g_routes = plan_routes(g, plans, g_rewards, max_join_m=max_join_m) if plans else []
-            if world is not None:
-                add_true_fractions(g_routes, world)
             log_routes(rec, key, g_routes, g_rewards)
-            if overhead is not None:
-                log_overhead(rec, overhead, world, key, g_routes, g_rewards)
+            if g_world is not None:
+                add_true_fractions(g_routes, g_world)
+                log_overhead(rec, overheads[id(g_world)], g_world, key, g_routes, g_rewards)
             routes += g_routes
         if routes:
             rec.log("routes", rr.TextDocument(routes_table(routes), media_type="text/markdown"), static=True)
@@ -348,7 +399,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--traj", nargs="+", default=None, metavar="ID", help="only these trajectories")
     ds.add_argument("--every", type=int, default=1, metavar="N", help="one image every N steps (0: none)")
     ds.add_argument("--color-by", default=None, metavar="LABEL", help="label that colours the GPS track")
-    ds.add_argument("--ground-truth", default=None, metavar="FILE", help="a synthetic world's ground_truth.parquet")
+    ds.add_argument(
+        "--ground-truth", default="auto", metavar="FILE|auto|none",
+        help="a synthetic world's ground_truth.parquet (default auto: found when the dataset came from revind synth)",
+    )  # fmt: skip
     _viewer_arguments(ds)
     ds.set_defaults(func=_viz_dataset)
 
@@ -360,7 +414,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="plan START GOAL (LAT,LON each) under every reward; repeatable",
     )  # fmt: skip
     gr.add_argument("--reward", nargs="+", default=None, metavar="NAME", help="rewards to show (default: all)")
-    gr.add_argument("--world", default=None, metavar="WORLD.npz", help="synthetic world: overhead map, true fractions")
+    gr.add_argument(
+        "--world", default="auto", metavar="WORLD.npz|auto|none",
+        help="synthetic world for the overhead map and true fractions (default auto: the graph's own, if synthetic)",
+    )  # fmt: skip
     gr.add_argument("--max-join", type=float, default=50.0, help="metres an endpoint may be from the graph")
     _viewer_arguments(gr)
     gr.set_defaults(func=_viz_graph)
@@ -410,7 +467,7 @@ def _viz_dataset(args: argparse.Namespace) -> int:
         rewards=args.rewards,
         traj=args.traj,
         every=args.every,
-        ground_truth=args.ground_truth,
+        ground_truth=None if args.ground_truth == "none" else args.ground_truth,
         color_by=args.color_by,
         overwrite=args.overwrite,
     )
@@ -429,7 +486,7 @@ def _viz_graph(args: argparse.Namespace) -> int:
         args.output,
         plans=[tuple(p) for p in args.plan],
         rewards=args.reward,
-        world=args.world,
+        world=None if args.world == "none" else args.world,
         max_join_m=args.max_join,
         overwrite=args.overwrite,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +12,9 @@ import pytest
 from rerun.chunk import RrdReader
 
 from datatools.cli import bundled_recon_sample
-from datatools.dataset import Dataset
+from datatools.dataset import Dataset, DatasetWriter
 from datatools.errors import DatasetError, InputError, OutputExistsError
-from datatools.recon import convert_recon
+from datatools.recon import convert_recon, read_trajectory
 from datatools.viz import (
     FRAME_TIMELINE,
     TIME_TIMELINE,
@@ -189,6 +190,44 @@ def test_ground_truth_is_joined_by_traj_and_step(sample: Dataset, tmp_path: Path
     with pytest.raises(InputError, match="no row matches"):
         log_dataset(sample, tmp_path / "bad.rrd", ground_truth=other)
     assert not (tmp_path / "bad.rrd").exists()
+
+
+def test_ground_truth_of_a_synth_output_is_found_from_the_sources(tmp_path: Path) -> None:
+    """A dataset converted from ``OUT/hdf5/*.hdf5`` next to ``OUT/synth.json`` gets OUT's ground truth."""
+    synth = tmp_path / "synth"
+    (synth / "hdf5").mkdir(parents=True)
+    files = sorted(bundled_recon_sample().glob("*.hdf5"))
+    (synth / "synth.json").write_text(json.dumps({"format": "revind-synth", "version": 1, "worlds": []}))
+    with DatasetWriter(tmp_path / "ds", sources=[str(synth / "hdf5" / f.name) for f in files]) as w:
+        for f in files:
+            table, summary, _ = read_trajectory(f)
+            w.add_trajectory(table, summary)
+    ds = Dataset(tmp_path / "ds")
+    t = ds.read_columns(["traj_id", "step", "lat", "lon"])
+    n = ds.num_frames
+    truth = pa.table(
+        {
+            "traj_id": t.column("traj_id"),
+            "step": t.column("step"),
+            "lat": pa.array(t.column("lat").to_numpy() + 1e-5),
+            "lon": t.column("lon"),
+            "x": np.arange(n, dtype=float),
+            "fp_grass": np.linspace(0, 1, n),
+        }
+    )
+    pq.write_table(truth, synth / "ground_truth.parquet")
+    s = log_dataset(ds, tmp_path / "auto.rrd", every=0)
+    assert s.ground_truth_path == synth / "ground_truth.parquet"
+    assert s.ground_truth == ["fp_grass"]  # the true pose is not plotted as series ...
+    rec = read_recording(tmp_path / "auto.rrd")
+    np.testing.assert_allclose(rec["/ground_truth/fp_grass"].flat(SCALARS), np.linspace(0, 1, n))
+    assert "/ground_truth/x" not in rec
+    true_track = rec["/map/true_track"].static_value("GeoLineStrings:line_strings")  # ... but drawn on the map
+    assert sum(len(strip) for strip in true_track) == n
+    np.testing.assert_allclose(true_track[0][0], [t.column("lat")[0].as_py() + 1e-5, t.column("lon")[0].as_py()])
+    labels_view = [v for v in read_blueprint_views(tmp_path / "auto.rrd") if v.name == "ground truth"]
+    assert labels_view and labels_view[0].origin == "ground_truth"
+    assert log_dataset(ds, tmp_path / "off.rrd", every=0, ground_truth=None).ground_truth == []
 
 
 def test_user_errors_are_one_line_and_leave_no_file(sample: Dataset, tmp_path: Path) -> None:

@@ -20,8 +20,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from datatools.cli import bundled_recon_sample
+from datatools.dataset import DatasetWriter
 from datatools.geo import latlon_to_en
-from datatools.images import decode
+from datatools.images import decode, encode_jpeg
 from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
 from datatools.viz import (
@@ -76,7 +77,9 @@ def grass_k(world: World, xy: np.ndarray, a: int, b: int) -> float:
     return 0.25 if on_grass.all() else 1.0
 
 
-def write_graph_dir(path: Path, world: World) -> dict[str, list[tuple[int, int, float, float]]]:
+def write_graph_dir(
+    path: Path, world: World, dataset: Path | None = None
+) -> dict[str, list[tuple[int, int, float, float]]]:
     """graph.json, nodes.parquet and edges.parquet in the documented layout; returns the edges per reward."""
     xy = node_xy()
     latlon = world.world_to_latlon(xy)
@@ -138,6 +141,7 @@ def write_graph_dir(path: Path, world: World) -> dict[str, list[tuple[int, int, 
         "thresholds": {"tau_steps": 50.0, "radius_m": 30.0, "eta_m": 100.0, "gap_s": 1.0, "spacing_m": 3.0},
         "edge_cost": "undiscounted",
         "k_min": {"distance": 1.0, "grass": 0.25},
+        "dataset": {"path": str(dataset)} if dataset is not None else {},
     }
     (path / "graph.json").write_text(json.dumps(meta))
     return edges
@@ -211,7 +215,7 @@ def test_nodes_edges_by_cost_and_routes_per_reward(lawn, tmp_path: Path) -> None
     assert [v.name for v in views if v.kind == "2D"] == ["distance: overhead", "grass: overhead"]
     assert {v.origin for v in views if v.kind == "Graph"} == {"graph/lawn/distance", "graph/lawn/grass"}
 
-    image = decode(bytes(rec["/overhead/image"].static_value("EncodedImage:blob")[0]))
+    image = decode(bytes(rec["/overhead/lawn/image"].static_value("EncodedImage:blob")[0]))
     assert image.shape[:2] == (160, 160)
     top, bottom = image[:40].astype(float), image[-20:].astype(float)
 
@@ -230,10 +234,47 @@ def test_two_graph_dirs_one_reward_and_a_query_off_the_map(lawn, tmp_path: Path)
     assert s.graphs == ["lawn", "lawn_2"]
     rec = read_recording(out)
     assert "/map/lawn_2/grass/routes" in rec and "/map/lawn/distance/edges" not in rec
-    assert "/overhead/image" not in rec  # no world given
+    assert not [p for p in rec if p.startswith("/overhead")]  # no world given, none found
     failed = [r for r in s.routes if r.error]
     assert len(failed) == 2 and all("nearest graph node" in r.error for r in failed)
     assert len(rec["/map/lawn/grass/routes"].static_value("GeoLineStrings:line_strings")) == 1
+
+
+def test_the_world_of_a_graph_built_from_synth_data_is_found(lawn, tmp_path: Path) -> None:
+    """graph.json -> its dataset -> the synth output of its sources -> the world of the nodes' drives."""
+    _, world_file, world, _ = lawn
+    synth = tmp_path / "synth"
+    (synth / "worlds" / "w").mkdir(parents=True)
+    (synth / "worlds" / "w" / "world.npz").write_bytes(world_file.read_bytes())
+    manifest = {
+        "format": "revind-synth",
+        "version": 1,
+        "worlds": [{"world_id": "w", "world_file": "worlds/w/world.npz", "files": [{"traj_id": "t"}]}],
+    }
+    (synth / "synth.json").write_text(json.dumps(manifest))
+    jpeg = encode_jpeg(np.zeros((48, 64, 3), np.uint8))
+    with DatasetWriter(tmp_path / "ds", sources=[str(synth / "hdf5" / "t.hdf5")]) as w:
+        w.add_trajectory(
+            pa.table(
+                {
+                    "traj_id": ["t"] * 2,
+                    "step": pa.array([0, 1], pa.int32()),
+                    "timestamp": [1.6e9, 1.6e9 + 0.28],
+                    "image": pa.array([jpeg, jpeg], pa.binary()),
+                    **{c: [0.0, 0.0] for c in ("lat", "lon", "x", "y", "yaw")},
+                    "linear_velocity": pa.array([0.0, 0.0], pa.float32()),
+                    "angular_velocity": pa.array([0.0, 0.0], pa.float32()),
+                    "collision": [False, False],
+                }
+            )
+        )
+    write_graph_dir(tmp_path / "graph", world, dataset=tmp_path / "ds")
+    s = log_graphs([tmp_path / "graph"], tmp_path / "auto.rrd", plans=[(_latlon(world, A), _latlon(world, B))])
+    rec = read_recording(tmp_path / "auto.rrd")
+    assert "/overhead/lawn/image" in rec and "/overhead/lawn/grass/routes" in rec
+    assert {r.reward: r.true_grass for r in s.routes}["distance"] == 0.0
+    s = log_graphs([tmp_path / "graph"], tmp_path / "off.rrd", plans=[], world=None)
+    assert not [p for p in read_recording(tmp_path / "off.rrd") if p.startswith("/overhead")]
 
 
 def test_viz_commands(lawn, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -244,7 +285,7 @@ def test_viz_commands(lawn, tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "| lawn | distance |" in printed and "| lawn | grass |" in printed
-    assert "/overhead/image" in read_recording(out)
+    assert "/overhead/lawn/image" in read_recording(out)
 
     assert main(args) == 1
     assert "output exists" in capsys.readouterr().err
