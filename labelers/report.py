@@ -4,9 +4,11 @@ Per label set: labeler, coverage (labelled frames), positive rate, the classifie
 from meta.json, freshness. With ``truth`` (a Parquet table keyed by ``traj_id`` or ``source_file``,
 plus ``step``; e.g. the synthetic world's ground_truth.parquet), every label set is compared with every
 truth column that names it as one of its ``_``-separated words (``footprint_grass`` and
-``under_robot_grass`` for ``grass``), and with the columns ``compare`` pairs it with: accuracy and balanced accuracy of
-``value >= 0.5`` against ``truth > threshold``, where the threshold is 1/3 for camera-footprint
-fractions (the detector's own rule, so a perfect detector scores 1) and 0.5 for everything else.
+``under_grass`` for ``grass``), and with the columns ``compare`` pairs it with: accuracy and balanced
+accuracy of ``value >= 0.5`` against ``truth > threshold``. The threshold is 0.5 for boolean and
+integer truth (labels already), and 1/3 for fractional truth (``fp_grass``: the fraction of the
+camera-footprint ground that is grass; ``under_grass``: of the ground under the robot), the
+detector's own "more than a third" rule, so a detector that saw the footprint perfectly scores 1.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from labelers.classifier import binary_metrics
 from labelers.errors import LabelInputError
 
 
-def truth_threshold(column: str) -> float:
-    return 1 / 3 if "footprint" in column else 0.5
+def truth_threshold(values: np.ndarray) -> float:
+    """0.5 for 0/1 truth, 1/3 for fractions (see the module docstring)."""
+    finite = values[np.isfinite(values)]
+    return 0.5 if np.all((finite == 0) | (finite == 1)) else 1 / 3
 
 
 def load_truth(dataset: Dataset, path: str | Path) -> dict[str, np.ndarray]:
@@ -85,6 +89,7 @@ def label_report(
 ) -> dict[str, Any]:
     """Summary of every label set (see the module docstring); ``compare``: label -> truth columns."""
     truth_cols = load_truth(dataset, truth) if truth else {}
+    truth_kind = {c: truth_threshold(v) for c, v in truth_cols.items()}
     compare = compare or {}
     for label, cols in compare.items():
         for col in cols:
@@ -119,8 +124,9 @@ def label_report(
             ok = labelled & np.isfinite(t)
             if not ok.any():
                 continue
-            m = binary_metrics((t[ok] > truth_threshold(col)).astype(float), v[ok])
-            comparisons[col] = {"threshold": truth_threshold(col), **m}
+            threshold = truth_kind[col]
+            m = binary_metrics((t[ok] > threshold).astype(float), v[ok])
+            comparisons[col] = {"threshold": threshold, **m}
         if comparisons:
             entry["truth"] = comparisons
         sets.append(entry)

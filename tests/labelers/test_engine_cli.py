@@ -156,13 +156,14 @@ def test_report_against_truth(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     grass = np.array([truth[k] for k in keys], float)
     footprint = np.where(grass > 0, 0.9, 0.1)
     footprint[:3] = 0.2  # three frames where the truth disagrees with what the camera sees
-    under = np.roll(grass, 2)  # under the robot: the ground the camera saw two steps earlier
+    under = np.roll(footprint, 2)  # under the robot: the ground the camera saw two steps earlier
     table = pa.table(
         {
             "traj_id": [k[0] for k in keys][::-1],
             "step": [k[1] for k in keys][::-1],  # any row order
-            "footprint_grass": footprint[::-1],
-            "under_robot_grass": under[::-1],
+            "fp_grass": footprint[::-1],
+            "under_grass": under[::-1],
+            "grass": footprint[::-1] > 1 / 3,
             "note": ["x"] * len(keys),
         }
     )
@@ -171,14 +172,16 @@ def test_report_against_truth(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     assert main(["label", "hsv", str(ds.path), "--preset", "grass", "--name", "grass"]) == 0
     assert main(["label", "hsv", str(ds.path), "--preset", "grass", "--name", "g", "--fraction", "0.5"]) == 0
     capsys.readouterr()
-    assert main(["label", "report", str(ds.path), "--truth", str(gt), "--compare", "g=footprint_grass", "--json"]) == 0
+    assert main(["label", "report", str(ds.path), "--truth", str(gt), "--compare", "g=fp_grass", "--json"]) == 0
     rep = {e["name"]: e for e in json.loads(capsys.readouterr().out)["labels"]}
-    fp = rep["grass"]["truth"]["footprint_grass"]
+    fp = rep["grass"]["truth"]["fp_grass"]
     assert fp["frames"] == 60 and fp["threshold"] == pytest.approx(1 / 3)
     labels = Dataset(ds.path).read_column_set("labels", "grass").column("value").to_numpy()
     expect = np.mean((labels >= 0.5) == (footprint > 1 / 3))
     assert fp["accuracy"] == pytest.approx(expect) and expect < 1
-    assert set(rep["grass"]["truth"]) == {"footprint_grass", "under_robot_grass"}
-    assert set(rep["g"]["truth"]) == {"footprint_grass"}  # 'g' is no word of those names: only via --compare
+    assert set(rep["grass"]["truth"]) == {"fp_grass", "under_grass", "grass"}
+    assert rep["grass"]["truth"]["grass"]["threshold"] == 0.5  # boolean truth is a label already
+    assert rep["grass"]["truth"]["grass"]["accuracy"] == pytest.approx(expect)
+    assert set(rep["g"]["truth"]) == {"fp_grass"}  # 'g' is no word of those names: only via --compare
     assert main(["label", "report", str(ds.path), "--truth", str(gt), "--compare", "g=nope"]) == 1
     assert "no numeric truth column 'nope'" in capsys.readouterr().err
