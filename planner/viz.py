@@ -71,6 +71,9 @@ class RouteSummary:
     true_grass: float = math.nan
     true_sunny: float = math.nan
     error: str = ""
+    true_xy: np.ndarray | None = None
+    """Synthetic worlds: the route through the true positions of its nodes' frames (world metres), when
+    the ground truth has them; the true fractions and the overhead drawing use it instead of GPS."""
 
 
 @dataclass
@@ -133,13 +136,32 @@ def plan_routes(
     return out
 
 
-def add_true_fractions(routes: Sequence[RouteSummary], world: Any) -> None:
-    """Length-weighted true grass and sunny fractions of each route on a synthetic world's rasters."""
+def route_world_xy(route: RouteSummary, world: Any) -> np.ndarray | None:
+    """The route in world metres: through its nodes' true positions when known, else their GPS fixes."""
+    if route.true_xy is not None:
+        return route.true_xy
+    if route.latlon is None or len(route.latlon) < 2:
+        return None
+    return world.latlon_to_world(route.latlon)
+
+
+def add_true_fractions(routes: Sequence[RouteSummary], world: Any, node_xy: np.ndarray | None = None) -> None:
+    """Length-weighted true grass and sunny fractions of each route on a synthetic world's rasters.
+
+    With ``node_xy`` (true world positions of the graph's nodes) a route is measured through the true
+    positions of its nodes; otherwise through their GPS fixes, whose noise can put a route on a lawn it
+    never crossed (or through a building).
+    """
     from datatools.synth.oracle import path_stats
 
     for r in routes:
-        if r.latlon is not None and len(r.latlon) >= 2:
-            _, r.true_grass, r.true_sunny = path_stats(world, world.latlon_to_world(r.latlon))
+        if node_xy is not None and r.nodes and r.latlon is not None and len(r.latlon) == len(r.nodes):
+            xy = node_xy[np.asarray(r.nodes)]
+            if np.isfinite(xy).all():
+                r.true_xy = xy
+        xy = route_world_xy(r, world)
+        if xy is not None and len(xy) >= 2:
+            _, r.true_grass, r.true_sunny = path_stats(world, xy)
 
 
 # ------------------------------------------------------------------------------------------- logging
@@ -238,11 +260,8 @@ def log_overhead(
 ) -> None:
     rec.log(f"overhead/{key}/image", rr.EncodedImage(contents=overhead.jpeg, media_type="image/jpeg"), static=True)
     for i, reward in enumerate(rewards):
-        strips = [
-            overhead.to_px(world.latlon_to_world(r.latlon))
-            for r in routes
-            if r.reward == reward and r.latlon is not None and len(r.latlon) >= 2
-        ]
+        paths = [route_world_xy(r, world) for r in routes if r.reward == reward]
+        strips = [overhead.to_px(xy) for xy in paths if xy is not None and len(xy) >= 2]
         if strips:
             rec.log(
                 f"overhead/{key}/{entity_part(reward)}/routes",
@@ -282,18 +301,49 @@ def reward_label(key: str, reward: str, keys: Sequence[str]) -> str:
     return reward if len(keys) == 1 else f"{key} {reward}"
 
 
-def find_world_file(graph: Graph) -> Path | None:
-    """The synthetic world a graph was built in: through graph.json's dataset, the synth output it was
-    converted from, and the world most of the graph's nodes were recorded in. None for other graphs."""
-    from collections import Counter
-
+def graph_synth_source(graph: Graph) -> Any:
+    """The ``revind synth`` output a graph's dataset (graph.json ``dataset.path``) was converted from, or None."""
     from datatools.dataset import META_FILE, Dataset
     from datatools.viz import find_synth_source
 
     ds_path = (graph.meta.get("dataset") or {}).get("path")
     if not ds_path or not (Path(ds_path) / META_FILE).is_file():
         return None
-    synth = find_synth_source(Dataset(ds_path))
+    return find_synth_source(Dataset(ds_path))
+
+
+def true_node_positions(graph: Graph, synth: Any) -> np.ndarray | None:
+    """(N, 2) true world metres of each node's frame from the synth ground truth (NaN where missing)."""
+    import pyarrow.parquet as pq
+
+    path = synth.ground_truth
+    if not path.is_file() or not {"traj_id", "step", "x", "y"} <= set(pq.read_schema(path).names):
+        return None
+    gt = pq.read_table(path, columns=["traj_id", "step", "x", "y"])
+    index = {
+        (t, int(k)): i
+        for i, (t, k) in enumerate(zip(gt.column("traj_id").to_pylist(), gt.column("step").to_pylist(), strict=True))
+    }
+    rows = np.array(
+        [
+            index.get((t, int(k)), -1)
+            for t, k in zip(
+                graph.nodes.column("traj_id").to_pylist(), graph.nodes.column("step").to_pylist(), strict=True
+            )
+        ],
+        dtype=np.int64,
+    )
+    xy = np.column_stack([gt.column("x").to_numpy(), gt.column("y").to_numpy()]).astype(np.float64)
+    out = np.where((rows >= 0)[:, None], xy[np.maximum(rows, 0)], np.nan)
+    return out if np.isfinite(out).any() else None
+
+
+def find_world_file(graph: Graph, synth: Any = None) -> Path | None:
+    """The synthetic world a graph was built in: through graph.json's dataset, the synth output it was
+    converted from, and the world most of the graph's nodes were recorded in. None for other graphs."""
+    from collections import Counter
+
+    synth = synth if synth is not None else graph_synth_source(graph)
     if synth is None:
         return None
     files = synth.world_files()
@@ -344,9 +394,12 @@ def log_graphs(
     keys = _graph_keys(graphs)
     loaded: dict[str, Any] = {}
     worlds: list[Any] = []
+    node_xy: list[np.ndarray | None] = []
     for g in graphs:
+        synth = graph_synth_source(g) if world is not None else None
+        node_xy.append(true_node_positions(g, synth) if synth is not None else None)
         if isinstance(world, str) and world == "auto":
-            found = find_world_file(g)
+            found = find_world_file(g, synth)
             if found is not None and str(found) not in loaded:
                 loaded[str(found)] = _load_world(found)
             worlds.append(loaded[str(found)] if found is not None else None)
@@ -368,14 +421,14 @@ def log_graphs(
     world_keys = [k for k, w in zip(keys, worlds, strict=True) if w is not None]
     with recording_file(path_rrd, overwrite=overwrite) as rec:
         rec.send_blueprint(graphs_blueprint(keys, shown, world_keys, bool(plans)))
-        for g, key, g_world in zip(graphs, keys, worlds, strict=True):
+        for g, key, g_world, g_xy in zip(graphs, keys, worlds, node_xy, strict=True):
             g_rewards = [r for r in shown if r in g.rewards]
             reward_map[key] = g_rewards
             edges[key] = log_graph(rec, g, key, g_rewards)
             g_routes = plan_routes(g, plans, g_rewards, max_join_m=max_join_m) if plans else []
             log_routes(rec, key, g_routes, g_rewards)
             if g_world is not None:
-                add_true_fractions(g_routes, g_world)
+                add_true_fractions(g_routes, g_world, g_xy)
                 log_overhead(rec, overheads[id(g_world)], g_world, key, g_routes, g_rewards)
             routes += g_routes
         if routes:

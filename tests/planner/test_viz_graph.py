@@ -269,10 +269,26 @@ def test_the_world_of_a_graph_built_from_synth_data_is_found(lawn, tmp_path: Pat
             )
         )
     write_graph_dir(tmp_path / "graph", world, dataset=tmp_path / "ds")
-    s = log_graphs([tmp_path / "graph"], tmp_path / "auto.rrd", plans=[(_latlon(world, A), _latlon(world, B))])
+    plan = [(_latlon(world, A), _latlon(world, B))]
+    s = log_graphs([tmp_path / "graph"], tmp_path / "auto.rrd", plans=plan)
     rec = read_recording(tmp_path / "auto.rrd")
     assert "/overhead/lawn/image" in rec and "/overhead/lawn/grass/routes" in rec
-    assert {r.reward: r.true_grass for r in s.routes}["distance"] == 0.0
+    assert {r.reward: r.true_grass for r in s.routes}["distance"] == 0.0  # no ground truth: through GPS
+
+    # With a ground truth the routes are measured and drawn through the nodes' true positions: here the
+    # GPS of the straight route was 6 m south of where the robot really drove, on the lawn (y >= 10 m).
+    xy = node_xy()
+    true = xy + np.where(np.arange(len(xy)) < len(STRAIGHT), 6.0, 0.0)[:, None] * np.array([0.0, 1.0])
+    gt = {"traj_id": ["t"] * len(xy), "step": pa.array(np.arange(len(xy)), pa.int32()), "x": true[:, 0]}
+    pq.write_table(pa.table({**gt, "y": true[:, 1]}), synth / "ground_truth.parquet")
+    s = log_graphs([tmp_path / "graph"], tmp_path / "truth.rrd", plans=plan)
+    distance = next(r for r in s.routes if r.reward == "distance")
+    assert distance.true_grass == 1.0
+    np.testing.assert_allclose(distance.true_xy, true[: len(STRAIGHT)])
+    pixels = read_recording(tmp_path / "truth.rrd")["/overhead/lawn/distance/routes"].static_value(
+        "LineStrips2D:strips"
+    )
+    np.testing.assert_allclose(np.array(pixels[0])[:, 1], np.full(len(STRAIGHT), (SIZE_M - 11.0) / CELL_M), atol=0.05)
     s = log_graphs([tmp_path / "graph"], tmp_path / "off.rrd", plans=[], world=None)
     assert not [p for p in read_recording(tmp_path / "off.rrd") if p.startswith("/overhead")]
 
