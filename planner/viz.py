@@ -362,6 +362,27 @@ def _load_world(world: Any) -> Any:
     return World.load(Path(world))
 
 
+def _resolve_worlds(graphs: Sequence[Graph], world: Any) -> tuple[list[Any], list[np.ndarray | None]]:
+    """Per graph: its synthetic world (or None) and its nodes' true positions (or None); see log_graphs."""
+    if world is None:
+        return [None] * len(graphs), [None] * len(graphs)
+    auto = isinstance(world, str) and world == "auto"
+    loaded: dict[str, Any] = {} if auto else {"given": _load_world(world)}
+    worlds: list[Any] = []
+    node_xy: list[np.ndarray | None] = []
+    for g in graphs:
+        synth = graph_synth_source(g)
+        node_xy.append(true_node_positions(g, synth) if synth is not None else None)
+        key = "given"
+        if auto:
+            found = find_world_file(g, synth)
+            key = str(found) if found is not None else ""
+            if found is not None and key not in loaded:
+                loaded[key] = _load_world(found)
+        worlds.append(loaded.get(key))
+    return worlds, node_xy
+
+
 def _graph_keys(graphs: Sequence[Graph]) -> list[str]:
     keys: list[str] = []
     for g in graphs:
@@ -392,21 +413,6 @@ def log_graphs(
         raise InputError("no graph directory given", field="GRAPH_DIR")
     graphs = [load_graph(p) for p in graph_dirs]
     keys = _graph_keys(graphs)
-    loaded: dict[str, Any] = {}
-    worlds: list[Any] = []
-    node_xy: list[np.ndarray | None] = []
-    for g in graphs:
-        synth = graph_synth_source(g) if world is not None else None
-        node_xy.append(true_node_positions(g, synth) if synth is not None else None)
-        if isinstance(world, str) and world == "auto":
-            found = find_world_file(g, synth)
-            if found is not None and str(found) not in loaded:
-                loaded[str(found)] = _load_world(found)
-            worlds.append(loaded[str(found)] if found is not None else None)
-        else:
-            if world is not None and "given" not in loaded:
-                loaded["given"] = _load_world(world)
-            worlds.append(loaded.get("given"))
     all_rewards: list[str] = []
     for g in graphs:
         all_rewards += [r for r in g.rewards if r not in all_rewards]
@@ -414,6 +420,7 @@ def log_graphs(
     for r in shown:
         if not any(r in g.rewards for g in graphs):
             raise InputError(f"no graph has reward {r!r} (have: {', '.join(all_rewards)})", field="--reward")
+    worlds, node_xy = _resolve_worlds(graphs, world)
     routes: list[RouteSummary] = []
     edges: dict[str, dict[str, int]] = {}
     reward_map: dict[str, list[str]] = {}
