@@ -200,3 +200,24 @@ def test_twist_stamped_commands_and_imu(tmp_path):
     assert np.all(lin[moving] == np.float32(0.5)) and np.all(lin[~moving] == 0.0)
     still = (stamps >= 1.0) & (stamps < 2.0)
     assert np.allclose(gyro_z[~still], 0.1) and np.all(gyro_z[still] == 0.0)
+
+
+def test_the_matcher_holds_a_bounded_window_of_images():
+    from datatools.bags.messages import ImagePayload
+    from datatools.bags.sync import Matcher
+
+    stats = SyncStats()
+    config = SyncConfig(max_pending_images=5)
+    matcher = Matcher(config, stats, ["image", "odom", "gps"])
+    out, peak = [], 0
+    for i in range(100):
+        t = ns(i * 0.1)
+        out += list(matcher.push("odom", t, t, (float(i), 0.0, 0.0, 0.0, 0.0)))
+        # GPS stamped on a clock 1000 s behind: it never passes the images' stamps, and it never goes quiet
+        out += list(matcher.push("gps", t - ns(1000), t, (1.0, 2.0, 3.0, 1.0)))
+        out += list(matcher.push_image(t, t, ImagePayload("jpeg", b"\xff\xd8" + bytes(10))))
+        peak = max(peak, len(matcher.pending))
+    out += list(matcher.finish())
+    assert peak <= 6 and len(out) == 100
+    assert all(c.gps is None for c in out) and stats.gps_missing == 100
+    assert [c.odom[0] for c in out] == [float(i) for i in range(100)]
