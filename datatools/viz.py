@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -528,14 +529,38 @@ def log_odometry(rec: rr.RecordingStream, view: DatasetView) -> int:
     return count
 
 
-LABEL_TRUTH = ("grass", "sunny", "paved", "fp_grass", "fp_sunny", "fp_pavement", "under_grass", "under_sunny")
-"""Ground-truth series shown beside the labels (what an HSV label of the camera footprint should say)."""
+def label_concept(name: str) -> str:
+    """The concept a label set is about: its name up to the first ``_``, ``-`` or ``.`` (``grass_hsv``,
+    ``grass-manual`` and ``grass`` are all ``grass``), so the sets of one concept share a plot."""
+    return re.split(r"[_.\-]", name, maxsplit=1)[0] or name
+
+
+def truth_of_concept(concept: str, truth: Sequence[str]) -> list[str]:
+    """Ground-truth columns of a concept (synth: ``grass``, ``fp_grass``, ``under_grass``; ``paved``)."""
+    names = {concept, f"fp_{concept}", f"under_{concept}"}
+    if concept in ("paved", "pavement"):
+        names |= {"paved", "fp_pavement", "under_pavement"}
+    return [c for c in truth if c in names]
 
 
 def dataset_blueprint(labels: Sequence[str], rewards: Sequence[str], truth: Sequence[str]) -> rrb.Blueprint:
-    """Camera and odometry on the left, the GPS map in the middle, the time series on the right."""
-    beside = [f"ground_truth/{entity_part(c)}" for c in truth if c in LABEL_TRUTH]
-    series = [rrb.TimeSeriesView(origin="/", contents=["labels/**", *beside], name="labels")]
+    """Camera and odometry on the left, the GPS map in the middle, the time series on the right: one plot
+    per label concept (its label sets and their ground truth, frame by frame), rewards, collisions."""
+    concepts: dict[str, list[str]] = {}
+    for name in labels:
+        concepts.setdefault(label_concept(name), []).append(name)
+    label_views = [
+        rrb.TimeSeriesView(
+            origin="/",
+            contents=[f"labels/{entity_part(n)}" for n in names]
+            + [f"ground_truth/{entity_part(c)}" for c in truth_of_concept(concept, truth)],
+            name=f"labels: {concept}",
+        )
+        for concept, names in concepts.items()
+    ]
+    series: list[Any] = []
+    if label_views:
+        series.append(label_views[0] if len(label_views) == 1 else rrb.Tabs(*label_views))
     if truth:
         series.append(rrb.TimeSeriesView(origin="ground_truth", name="ground truth"))
     if rewards:

@@ -21,9 +21,11 @@ from datatools.viz import (
     colored_runs,
     colormap,
     entity_part,
+    label_concept,
     log_dataset,
     read_blueprint_views,
     read_recording,
+    truth_of_concept,
 )
 
 SCALARS = "Scalars:scalars"
@@ -124,7 +126,8 @@ def test_everything_of_a_dataset_is_in_the_recording(sample: Dataset, tmp_path: 
     assert RrdReader(str(out)).blueprints(), "a default blueprint is part of the file"
     views = {(v.kind, v.origin) for v in read_blueprint_views(out)}
     assert {("2D", "camera"), ("Map", "map"), ("TimeSeries", "rewards"), ("3D", "odometry")} <= views
-    assert {v.name for v in read_blueprint_views(out) if v.kind == "TimeSeries"} >= {"labels", "rewards"}
+    # the two label sets of one concept share one plot
+    assert {v.name for v in read_blueprint_views(out) if v.kind == "TimeSeries"} >= {"labels: grass", "rewards"}
 
 
 def test_traj_every_and_set_selection(sample: Dataset, tmp_path: Path) -> None:
@@ -225,8 +228,8 @@ def test_ground_truth_of_a_synth_output_is_found_from_the_sources(tmp_path: Path
     true_track = rec["/map/true_track"].static_value("GeoLineStrings:line_strings")  # ... but drawn on the map
     assert sum(len(strip) for strip in true_track) == n
     np.testing.assert_allclose(true_track[0][0], [t.column("lat")[0].as_py() + 1e-5, t.column("lon")[0].as_py()])
-    labels_view = [v for v in read_blueprint_views(tmp_path / "auto.rrd") if v.name == "ground truth"]
-    assert labels_view and labels_view[0].origin == "ground_truth"
+    truth_view = [v for v in read_blueprint_views(tmp_path / "auto.rrd") if v.name == "ground truth"]
+    assert truth_view and truth_view[0].origin == "ground_truth"
     assert log_dataset(ds, tmp_path / "off.rrd", every=0, ground_truth=None).ground_truth == []
 
 
@@ -247,6 +250,18 @@ def test_user_errors_are_one_line_and_leave_no_file(sample: Dataset, tmp_path: P
     log_dataset(sample, out, every=0, labels=["grass_manual"], overwrite=True)
     assert "/labels/grass_hsv" not in read_recording(out)
     assert [p.name for p in tmp_path.iterdir()] == ["x.rrd"]  # no temporary siblings left
+
+
+def test_label_sets_of_one_concept_are_plotted_together_with_their_truth() -> None:
+    assert [label_concept(n) for n in ("grass_hsv", "grass-manual", "grass", "sunny.v2")] == [
+        "grass",
+        "grass",
+        "grass",
+        "sunny",
+    ]
+    truth = ["fp_grass", "under_grass", "grass", "sunny", "fp_visible", "paved", "fp_pavement"]
+    assert truth_of_concept("grass", truth) == ["fp_grass", "under_grass", "grass"]
+    assert truth_of_concept("paved", truth) == ["paved", "fp_pavement"]
 
 
 def test_colored_runs_break_at_colour_trajectory_and_missing_fix() -> None:
