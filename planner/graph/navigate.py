@@ -41,7 +41,9 @@ class NavConfig:
     subgoal_reached_m: float = 1.5
     """Switch to the next node of the route when this close to the current one."""
     goal_radius_m: float = 2.0
-    """Success radius around the goal."""
+    """Success: the true position within this of the goal."""
+    stop_radius_m: float = 1.0
+    """The robot stops when its own estimate is this close (tighter than the success radius: GPS errs)."""
     max_steps: int = 0
     """Step limit; 0 = 3 x the straight-line distance at 0.28 m per step, plus 60."""
     lookahead_m: float = 0.6
@@ -84,11 +86,14 @@ class WaypointTracker:
 class Observation:
     lat: float
     lon: float
+    """GPS fix in degrees; NaN during a dropout."""
     heading: float
-    """World-frame heading, ENU radians."""
-    image: np.ndarray
-    """Camera image, BGR uint8."""
+    """World-frame heading (compass), ENU radians."""
+    image: bytes | np.ndarray
+    """Camera image: JPEG bytes as recorded, or a decoded BGR uint8 array."""
     collided: bool = False
+    time: float | None = None
+    """Seconds since the episode started (for dead reckoning); None: ``NavConfig.step_dt`` per step."""
 
 
 class NavEnv(Protocol):
@@ -98,14 +103,50 @@ class NavEnv(Protocol):
 
     def true_xy(self) -> np.ndarray: ...
 
+    def true_distance(self, latlon: tuple[float, float]) -> float:
+        """True distance (m) from the robot to the place at ``latlon`` (scoring only)."""
+        ...
+
     def path_truth(self, path_xy: np.ndarray) -> dict[str, float]: ...
+
+
+class Localizer:
+    """Position estimate in the graph's east/north: GPS fixes blended with dead reckoning.
+
+    Between fixes (and through dropouts, NaN lat/lon) the estimate moves with the commanded velocity along
+    the compass heading; each fix pulls it back by ``gain`` (a complementary filter: GPS white noise is
+    averaged out over a few steps, its slow bias is not).
+    """
+
+    def __init__(self, to_en: Any, gain: float = 0.5) -> None:
+        self.to_en = to_en
+        self.gain = gain
+        self.east: float | None = None
+        self.north: float | None = None
+        self._time: float | None = None
+
+    def update(self, obs: Observation, linear: float, default_dt: float) -> tuple[float, float] | None:
+        dt = default_dt if obs.time is None or self._time is None else max(0.0, obs.time - self._time)
+        self._time = obs.time
+        if self.east is not None:
+            self.east += linear * dt * math.cos(obs.heading)
+            self.north += linear * dt * math.sin(obs.heading)
+        if math.isfinite(obs.lat) and math.isfinite(obs.lon):
+            e, n = (float(v) for v in self.to_en(obs.lat, obs.lon))
+            if self.east is None:
+                self.east, self.north = e, n
+            else:
+                self.east += self.gain * (e - self.east)
+                self.north += self.gain * (n - self.north)
+        return None if self.east is None else (self.east, self.north)
 
 
 @dataclass
 class EpisodeResult:
     success: bool
     reason: str
-    """``goal``, ``collision``, ``step limit``, ``lost`` (no plan from where the robot is)."""
+    """``goal``, ``stopped short`` (stopped where it believed the goal was, but truly farther than the success
+    radius), ``collision``, ``step limit``, ``lost`` (no plan from where the robot is)."""
     steps: int
     replans: int
     collisions: int
@@ -130,38 +171,48 @@ class Navigator:
         self.tracker = WaypointTracker(self.config)
         planner.graph.reward_graph(reward)  # fail early on an unknown reward
 
-    def _en(self, obs: Observation) -> tuple[float, float]:
-        e, n = self.planner.graph.to_en(obs.lat, obs.lon)
-        return float(e), float(n)
-
-    def act(self, obs: Observation, target_en: tuple[float, float]) -> tuple[float, float]:
-        e, n = self._en(obs)
-        feats = self.model.encode(self.model.preprocess_bgr([obs.image]))
-        goal = relative_goal(e, n, obs.heading, target_en[0], target_en[1])[None, :]
+    def act(
+        self, obs: Observation, position: tuple[float, float], target_en: tuple[float, float]
+    ) -> tuple[float, float]:
+        if isinstance(obs.image, bytes | bytearray):
+            frames = self.model.preprocess([bytes(obs.image)])
+        else:
+            frames = self.model.preprocess_bgr([obs.image])
+        feats = self.model.encode(frames)
+        goal = relative_goal(position[0], position[1], obs.heading, target_en[0], target_en[1])[None, :]
         policy_reward = None if self.reward == DISTANCE_GRAPH else self.reward
         action = np.asarray(self.model.policy(feats, goal, policy_reward))[0]
         return self.tracker.command(action)
 
     def run(self, env: NavEnv, goal_latlon: tuple[float, float]) -> EpisodeResult:
+        """One episode from wherever ``env`` is to ``goal_latlon``; scored on the env's true position."""
         cfg = self.config
         t0 = time.perf_counter()
         g = self.planner.graph
         goal_en = tuple(float(v) for v in g.to_en(*goal_latlon))
+        localizer = Localizer(g.to_en)
         obs = env.observe()
-        e, n = self._en(obs)
-        straight = math.hypot(goal_en[0] - e, goal_en[1] - n)
+        position = localizer.update(obs, 0.0, cfg.step_dt)
+        straight = env.true_distance(goal_latlon)
         limit = cfg.max_steps or int(3 * straight / 0.28) + 60
         trail = [env.true_xy()]
         steps = replans = collisions = 0
         reason = "step limit"
-        while steps < limit:
-            e, n = self._en(obs)
-            if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m:
-                reason = "goal"
+
+        def near_goal(p: tuple[float, float] | None) -> bool:
+            return p is not None and math.hypot(goal_en[0] - p[0], goal_en[1] - p[1]) <= cfg.stop_radius_m
+
+        while steps < limit and reason == "step limit":
+            if position is None:
+                reason = "lost"  # no fix yet: nowhere to plan from
                 break
+            if near_goal(position):
+                reason = "stopped"
+                break
+            lat, lon = (float(v) for v in g.to_latlon(*position))
             try:
                 plan = self.planner.plan(
-                    (obs.lat, obs.lon), goal_latlon, reward=self.reward, heading=obs.heading, image=obs.image
+                    (lat, lon), goal_latlon, reward=self.reward, heading=obs.heading, image=obs.image
                 )
             except QueryError:
                 reason = "lost"
@@ -170,30 +221,27 @@ class Navigator:
             targets = [(w.east, w.north) for w in plan.waypoints if w.node >= 0] + [goal_en]
             k = 0
             for _ in range(cfg.horizon_steps):
-                e, n = self._en(obs)
-                while k < len(targets) - 1 and math.hypot(targets[k][0] - e, targets[k][1] - n) < cfg.subgoal_reached_m:
+                while k < len(targets) - 1 and math.dist(targets[k], position) < cfg.subgoal_reached_m:
                     k += 1
-                v, w = self.act(obs, targets[k])
+                v, w = self.act(obs, position, targets[k])
                 obs = env.step(v, w)
+                position = localizer.update(obs, v, cfg.step_dt)
                 steps += 1
                 trail.append(env.true_xy())
                 if obs.collided:
                     collisions += 1
                     if cfg.stop_on_collision:
+                        reason = "collision"
                         break
-                e, n = self._en(obs)
-                if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m or steps >= limit:
+                if near_goal(position) or steps >= limit:
                     break
-            if obs.collided and cfg.stop_on_collision:
-                reason = "collision"
-                break
-        else:
-            e, n = self._en(obs)
-            if math.hypot(goal_en[0] - e, goal_en[1] - n) <= cfg.goal_radius_m:
-                reason = "goal"
+        if reason == "step limit" and near_goal(position):
+            reason = "stopped"
+        final = env.true_distance(goal_latlon)
+        if reason == "stopped":
+            reason = "goal" if final <= cfg.goal_radius_m else "stopped short"
         xy = np.asarray(trail)
         truth = env.path_truth(xy)
-        e, n = self._en(obs)
         return EpisodeResult(
             success=reason == "goal" and collisions == 0,
             reason=reason,
@@ -202,7 +250,7 @@ class Navigator:
             collisions=collisions,
             path_length_m=float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0,
             straight_line_m=straight,
-            final_distance_m=math.hypot(goal_en[0] - e, goal_en[1] - n),
+            final_distance_m=final,
             grass_fraction=float(truth.get("grass", math.nan)),
             sun_fraction=float(truth.get("sunny", math.nan)),
             reward=self.reward,
@@ -254,6 +302,10 @@ class SynthEnv:
 
     def true_xy(self) -> np.ndarray:
         return self.pose[:2].copy()
+
+    def true_distance(self, latlon: tuple[float, float]) -> float:
+        goal = self.world.latlon_to_world(np.asarray(latlon, dtype=np.float64))
+        return float(np.hypot(*(goal - self.pose[:2])))
 
     def path_truth(self, path_xy: np.ndarray) -> dict[str, float]:
         from datatools.synth.oracle import path_stats

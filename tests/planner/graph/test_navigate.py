@@ -10,7 +10,15 @@ import pytest
 
 from datatools.geo import en_to_latlon, latlon_to_en
 from planner.graph.build import GraphConfig, build_from_dataset
-from planner.graph.navigate import NavConfig, Navigator, Observation, WaypointTracker, sample_pairs, summarize
+from planner.graph.navigate import (
+    Localizer,
+    NavConfig,
+    Navigator,
+    Observation,
+    WaypointTracker,
+    sample_pairs,
+    summarize,
+)
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from tests.planner.graph.conftest import GREEN_RGB, GREY_RGB, ORIGIN, ClosedFormRun
@@ -19,16 +27,29 @@ from tests.planner.graph.conftest import GREEN_RGB, GREY_RGB, ORIGIN, ClosedForm
 class FlatWorld:
     """A plane; grass where north > 4 m; an optional wall (a disc) to drive into; exact GPS."""
 
-    def __init__(self, start: tuple[float, float, float], wall: tuple[float, float, float] | None = None) -> None:
+    def __init__(
+        self,
+        start: tuple[float, float, float],
+        wall: tuple[float, float, float] | None = None,
+        gps_sigma_m: float = 0.0,
+        dropout_every: int = 0,
+    ) -> None:
         self.pose = np.array(start, dtype=np.float64)
         self.wall = wall
         self.collided = False
+        self.gps_sigma_m = gps_sigma_m
+        self.dropout_every = dropout_every
+        self.steps = 0
+        self.rng = np.random.default_rng(0)
 
     def _grass(self, xy: np.ndarray) -> np.ndarray:
         return np.asarray(xy)[..., 1] > 4.0
 
     def observe(self) -> Observation:
-        lat, lon = en_to_latlon(self.pose[0], self.pose[1], ORIGIN)
+        noisy = self.pose[:2] + self.rng.normal(0, self.gps_sigma_m, 2) if self.gps_sigma_m else self.pose[:2]
+        lat, lon = en_to_latlon(noisy[0], noisy[1], ORIGIN)
+        if self.dropout_every and self.steps % self.dropout_every != 0:
+            lat, lon = np.nan, np.nan  # a fix only every few steps
         colour = GREEN_RGB if self._grass(self.pose[:2]) else GREY_RGB
         image = np.empty((48, 64, 3), np.uint8)
         image[:] = colour[::-1]
@@ -42,10 +63,15 @@ class FlatWorld:
             self.collided = True
             nx, ny = x, y
         self.pose = np.array([nx, ny, yaw + angular * dt])
+        self.steps += 1
         return self.observe()
 
     def true_xy(self) -> np.ndarray:
         return self.pose[:2].copy()
+
+    def true_distance(self, latlon: tuple[float, float]) -> float:
+        e, n = latlon_to_en(latlon[0], latlon[1], ORIGIN)
+        return float(np.hypot(e - self.pose[0], n - self.pose[1]))
 
     def path_truth(self, path_xy: np.ndarray) -> dict[str, float]:
         seg = np.hypot(*np.diff(path_xy, axis=0).T)
@@ -82,6 +108,28 @@ def test_navigator_reaches_the_goal_and_the_reward_changes_the_route(planner: Pl
     assert results["grass"].grass_fraction >= results["distance"].grass_fraction + 0.5
     assert results["distance"].path_length_m < results["grass"].path_length_m
     assert results["distance"].path_length_m == pytest.approx(60.0, abs=4.0)
+
+
+def test_noisy_gps_with_dropouts_still_reaches_the_goal(planner: Planner) -> None:
+    env = FlatWorld((0.0, 0.0, 0.0), gps_sigma_m=0.5, dropout_every=4)  # 3 of 4 observations have no fix
+    r = Navigator(planner, planner.model, "distance").run(env, _goal())
+    assert r.success, r
+    assert r.final_distance_m <= NavConfig().goal_radius_m
+
+
+def test_localizer_dead_reckons_through_dropouts() -> None:
+    loc = Localizer(lambda lat, lon: latlon_to_en(lat, lon, ORIGIN), gain=0.5)
+    grey = np.zeros((2, 2, 3), np.uint8)
+    lat, lon = en_to_latlon(10.0, 0.0, ORIGIN)
+    assert loc.update(Observation(np.nan, np.nan, 0.0, grey, time=0.0), 0.0, 0.28) is None  # no fix yet
+    assert loc.update(Observation(float(lat), float(lon), 0.0, grey, time=0.0), 0.0, 0.28) == pytest.approx((10, 0))
+    # 2 s at 1 m/s heading north without a fix
+    e, n = loc.update(Observation(np.nan, np.nan, math.pi / 2, grey, time=2.0), 1.0, 0.28)
+    assert (e, n) == pytest.approx((10.0, 2.0), abs=1e-6)
+    # a fix pulls the estimate half-way
+    lat, lon = en_to_latlon(10.0, 4.0, ORIGIN)
+    e, n = loc.update(Observation(float(lat), float(lon), math.pi / 2, grey, time=2.0), 0.0, 0.28)
+    assert (e, n) == pytest.approx((10.0, 3.0), abs=1e-6)
 
 
 def test_collision_ends_the_episode_as_a_failure(planner: Planner) -> None:
