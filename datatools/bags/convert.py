@@ -217,7 +217,10 @@ def _encode(frames: Iterable[Candidate], options: BagOptions, path: Path) -> Ite
     """JPEG of each selected frame; refuses images whose size changes within the bag."""
     size: tuple[int, int] | None = None
     for f in frames:
-        f.jpeg = f.payload.jpeg(options.jpeg_quality)  # type: ignore[union-attr]
+        try:
+            f.jpeg = f.payload.jpeg(options.jpeg_quality)  # type: ignore[union-attr]
+        except RevindError as err:
+            raise type(err)(err.problem, path=path, field=err.field, hint=err.hint) from None
         f.payload = None
         f.digest = hashlib.sha256(f.jpeg).digest()
         this = images.jpeg_size(f.jpeg)  # type: ignore[arg-type]  # reads any bytes-like
