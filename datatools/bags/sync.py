@@ -11,7 +11,8 @@ The pipeline, each stage a generator over :class:`Candidate` (one image with wha
 2. :func:`split_on_gaps`: a new trajectory wherever consecutive matched images are more than ``max_gap``
    apart (a recording gap, or a stretch without odometry).
 3. :func:`select_frames`: per trajectory, a grid every ``1/rate`` seconds (or every ``spacing`` metres of
-   odometry path), anchored at the trajectory's first image; each grid point takes the nearest image
+   odometry path, counted in steps of at least 2 cm so that pose jitter at a standstill does not add up),
+   anchored at the trajectory's first image; each grid point takes the nearest image
    (ties: the earlier one), an image is taken once. The last image is kept when the next grid point lies
    within half a step of it, so a trajectory does not lose its end.
 4. :func:`split_on_stops` (only when asked): a stop is a run of frames between which the robot moves slower
@@ -303,20 +304,27 @@ def grid_select(items: Iterable[tuple[float, Candidate]], step: float) -> Iterat
     yield from tail()
 
 
-def _with_distance(cands: Iterable[Candidate]) -> Iterator[tuple[float, Candidate]]:
+def _with_distance(cands: Iterable[Candidate], deadband: float) -> Iterator[tuple[float, Candidate]]:
+    """Odometry path length at each candidate; movement counts once ``deadband`` metres from the last
+    counted point, so the jitter of a filtered pose while the robot stands still does not add up."""
     travelled = 0.0
-    px = py = 0.0
+    ax = ay = 0.0
     for c in cands:
         x, y = c.odom[0], c.odom[1]
-        travelled = 0.0 if c.new_segment else travelled + math.hypot(x - px, y - py)
-        px, py = x, y
+        if c.new_segment:
+            travelled, ax, ay = 0.0, x, y
+        else:
+            step = math.hypot(x - ax, y - ay)
+            if step >= deadband:
+                travelled += step
+                ax, ay = x, y
         yield travelled, c
 
 
 def select_frames(cands: Iterable[Candidate], config: SyncConfig, stats: SyncStats) -> Iterator[Candidate]:
     """Stage 3: frames at ``rate_hz`` on the stamps, or every ``spacing_m`` metres of odometry path."""
     if config.spacing_m is not None:
-        chosen = grid_select(_with_distance(cands), config.spacing_m)
+        chosen = grid_select(_with_distance(cands, min(0.02, config.spacing_m / 10)), config.spacing_m)
     elif config.rate_hz == 0:
         chosen = iter(cands)
     else:

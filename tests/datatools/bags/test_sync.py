@@ -18,7 +18,16 @@ from datatools.bags.sync import (
     segments,
 )
 from datatools.dataset import Dataset
-from tests.datatools.bags.bagfiles import GPS_TOPIC, ODOM_TOPIC, START_NS, bag_path, make_drive, write_bag
+from tests.datatools.bags.bagfiles import (
+    GPS_TOPIC,
+    ODOM_TOPIC,
+    START_NS,
+    Drive,
+    Msg,
+    bag_path,
+    make_drive,
+    write_bag,
+)
 
 
 def ns(t: float) -> int:
@@ -221,3 +230,18 @@ def test_the_matcher_holds_a_bounded_window_of_images():
     assert peak <= 6 and len(out) == 100
     assert all(c.gps is None for c in out) and stats.gps_missing == 100
     assert [c.odom[0] for c in out] == [float(i) for i in range(100)]
+
+
+def test_spacing_ignores_pose_jitter_at_a_standstill(tmp_path):
+    rng = np.random.default_rng(0)
+    msgs = []
+    for m in make_drive(6.0, turn=0.0, stops=((1.0, 5.0),)).messages:
+        if m.topic == ODOM_TOPIC:  # a filtered pose that wanders by a few millimetres
+            f = {**m.fields, "x": m.fields["x"] + rng.normal(0, 0.003), "y": m.fields["y"] + rng.normal(0, 0.003)}
+            m = Msg(m.topic, m.msgtype, m.log_ns, f)
+        msgs.append(m)
+    f = frames(convert(tmp_path, Drive(msgs), spacing_m=0.3))
+    t = np.array(rel(f["timestamp"]))
+    # 0.5 m before the stop and 0.5 m after it: no frame while it stands still (1-5 s)
+    assert not np.any((t > 1.1) & (t < 5.0)), t
+    assert len(t) in (4, 5)
