@@ -99,4 +99,6 @@ def _convert_bag(args: argparse.Namespace) -> int:
             + (" [fallback reader]" if b.fallback_used else ""),
             file=sys.stderr,
         )
+        for topic, (promised, got) in b.count_mismatch.items():
+            print(f"  warning: {b.source}: {topic}: index promises {promised} messages, read {got}", file=sys.stderr)
     return code
