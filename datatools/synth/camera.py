@@ -30,6 +30,7 @@ SKY_HORIZON_BGR = np.array([238.0, 222.0, 205.0], np.float32)
 HAZE_BGR = np.array([205.0, 200.0, 192.0], np.float32)
 BOUNDARY_BGR = np.array([70.0, 95.0, 80.0], np.float32)  # the hedge round the map
 BOUNDARY_HEIGHT_M = 3.0
+AUTO_EXPOSURE_TARGET = 125.0
 
 
 @dataclass(frozen=True)
@@ -60,15 +61,17 @@ class Exposure:
     noise_sigma: float = 0.0
     jpeg_quality: int = 90
     noise_seed: int = 0
+    auto_exposure: float = 0.0  # strength: frame gain = (target / mean level) ** auto_exposure
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> Exposure:
         return cls(
-            gain=float(rng.uniform(0.8, 1.15)),
+            gain=float(rng.uniform(0.85, 1.15)),
             white_balance=tuple(float(x) for x in rng.normal(1.0, 0.03, 3)),  # type: ignore[arg-type]
             noise_sigma=float(rng.uniform(2.0, 5.0)),
             jpeg_quality=int(rng.integers(80, 96)),
             noise_seed=int(rng.integers(1 << 30)),
+            auto_exposure=float(rng.uniform(0.6, 1.0)),
         )
 
 
@@ -251,7 +254,12 @@ class Camera:
 
         self._draw_obstacles(world, pose, img)
 
-        gains = np.asarray(ex.white_balance, np.float32) * np.float32(ex.gain)
+        # Auto-exposure: a bright view (sky, white walls, sunlit concrete) darkens the frame and a
+        # shaded one brightens it, as a real camera does; this is what makes brightness labels wrong
+        # now and then (a sunlit patch under a bright sky can fall below V = 100, deep shade above it).
+        mean_level = float(img[:: max(1, self.height // 24), :: max(1, self.width // 32)].mean())
+        auto = float(np.clip((AUTO_EXPOSURE_TARGET / max(mean_level, 1.0)) ** ex.auto_exposure, 0.7, 1.45))
+        gains = np.asarray(ex.white_balance, np.float32) * np.float32(ex.gain * auto)
         img *= gains
         if ex.noise_sigma > 0:
             r = np.random.default_rng(ex.noise_seed + int(1000 * (x + 7 * y)) % 100000)

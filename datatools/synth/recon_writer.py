@@ -9,8 +9,10 @@ What the simulator fills and what it leaves (conventions of the real files kept)
   ``gps/altitude``; ``gps/velocity`` (T, 3) ENU m/s with noise.
 - ``jackal/position`` (T, 3) and ``jackal/yaw``: odometry (drifting, in its own frame);
   ``jackal/linear_velocity``/``angular_velocity``: measured; ``commands/*``: commanded.
-- ``imu/compass_bearing``: ENU heading, radians counter-clockwise from east, wrapped to (-pi, pi],
-  with noise and a per-drive bias. ``imu/angular_velocity`` (z = yaw rate), ``imu/linear_acceleration``
+- ``imu/compass_bearing``: the real files' convention, a bearing in radians *clockwise from north*,
+  wrapped to (-pi, pi]: ``bearing = pi/2 - heading`` where heading is ENU (radians counter-clockwise
+  from east), with noise and a per-drive bias. (``datatools.recon`` maps it back with
+  ``heading = pi/2 - bearing``.) ``imu/angular_velocity`` (z = yaw rate), ``imu/linear_acceleration``
   (gravity on z), ``imu/magnetometer`` (unit field vector from the heading); ``jackal/imu/*`` likewise.
 - ``lidar`` (T, 360): range in metres of ray ``i`` at ``i`` degrees counter-clockwise from forward,
   ``inf`` beyond 20 m.
@@ -52,7 +54,8 @@ def write_recon_hdf5(
 ) -> None:
     t_len = len(jpegs)
     f64 = np.float64
-    compass = sensors["compass"].astype(f64)
+    compass = sensors["compass"].astype(f64)  # ENU heading
+    bearing = (np.pi / 2 - compass + np.pi) % (2 * np.pi) - np.pi
     yaw_rate = sensors["odom_angular"].astype(f64)
     zeros3 = np.zeros((t_len, 3))
     gyro = zeros3.copy()
@@ -89,7 +92,7 @@ def write_recon_hdf5(
             "images/thermal", data=np.full((t_len, 32, 32), np.nan, f64), compression="gzip", compression_opts=1
         )
         f.create_dataset("imu/angular_velocity", data=gyro + rng.normal(0, 0.01, (t_len, 3)))
-        f.create_dataset("imu/compass_bearing", data=compass)
+        f.create_dataset("imu/compass_bearing", data=bearing)
         f.create_dataset("imu/linear_acceleration", data=accel + rng.normal(0, 0.05, (t_len, 3)))
         f.create_dataset("imu/magnetometer", data=mag + rng.normal(0, 0.01, (t_len, 3)))
         f.create_dataset("jackal/angular_velocity", data=yaw_rate)

@@ -1,8 +1,8 @@
 """Robot kinematics and sensors: a unicycle at ~3.6 Hz with collisions, GPS, odometry, compass.
 
-Headings: the true yaw is ENU (radians counter-clockwise from east). ``imu/compass_bearing`` is written
-in the same convention (ENU radians CCW from east, wrapped to (-pi, pi]) plus noise, so it can fill the
-dataset's ``heading`` column directly. ``jackal/yaw`` and ``jackal/position`` are odometry: integrated
+Headings: the true yaw is ENU (radians counter-clockwise from east); the compass reading returned by
+:func:`sensor_readings` is that plus noise (the HDF5 writer turns it into the real files' bearing,
+clockwise from north). ``jackal/yaw`` and ``jackal/position`` are odometry: integrated
 from noisy wheel speeds in a frame that starts at a random offset and rotation, and that drifts.
 """
 

@@ -82,8 +82,8 @@ def build_texture(world: World) -> WorldTexture:
     grass = t == GRASS
     h[grass] = (51 + 7 * n_big + 3 * n_mid)[grass]
     s[grass] = (135 + 18 * n_big + 10 * n_fine)[grass]
-    v[grass] = (145 + 10 * n_big + 6 * n_mid + 4 * n_fine)[grass]
-    worn = grass & (n_patch + 0.35 * n_fine > 1.35)
+    v[grass] = (136 + 9 * n_big + 6 * n_mid + 4 * n_fine)[grass]
+    worn = grass & (n_patch + 0.35 * n_fine > 1.25)
     h[worn] = (22 + 2.5 * n_fine)[worn]
     s[worn] = (68 + 8 * n_fine)[worn]
     v[worn] = (138 + 6 * n_fine)[worn]
@@ -91,7 +91,7 @@ def build_texture(world: World) -> WorldTexture:
     pave = t == PAVEMENT
     h[pave] = 18 + 2 * n_big[pave]
     s[pave] = (18 + 4 * n_big + 3 * n_fine)[pave]
-    v[pave] = (150 + 8 * n_big + 5 * n_mid + 4 * n_fine)[pave]
+    v[pave] = (142 + 8 * n_big + 5 * n_mid + 4 * n_fine)[pave]
     park = t == PARKING
     h[park] = 20
     s[park] = (10 + 3 * n_fine)[park]

@@ -53,11 +53,11 @@ class WorldConfig:
 
     size_m: float = 400.0
     m_per_cell: float = 0.25
-    road_spacing_m: tuple[float, float] = (95.0, 135.0)
+    road_spacing_m: tuple[float, float] = (80.0, 120.0)
     road_width_m: tuple[float, float] = (7.0, 9.0)
-    parking_per_ha: float = 0.9
+    parking_per_ha: float = 3.0
     buildings_per_ha: float = 2.0
-    paths_per_ha: float = 0.35
+    paths_per_ha: float = 1.6
     path_width_m: tuple[float, float] = (2.0, 3.0)
     groves_per_ha: float = 1.6
     trees_per_grove: tuple[int, int] = (6, 22)
@@ -65,8 +65,8 @@ class WorldConfig:
     tree_height_m: tuple[float, float] = (4.0, 10.0)
     crown_radius_m: tuple[float, float] = (1.6, 3.4)
     building_height_m: tuple[float, float] = (4.0, 14.0)
-    shrubs_per_ha: float = 40.0
-    hedges_per_ha: float = 4.0
+    shrubs_per_ha: float = 70.0
+    hedges_per_ha: float = 6.0
     sun_elevation_deg: tuple[float, float] = (30.0, 60.0)
 
 
@@ -375,7 +375,7 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         building |= cand
         solid[mask] = rng.uniform(*cfg.building_height_m)
         solid_bgr[mask] = palette[rng.integers(len(palette))]
-        apron = _rot_rect(centre, length + rng.uniform(4, 10), depth + rng.uniform(4, 10), math.atan2(d[1], d[0]))
+        apron = _rot_rect(centre, length + rng.uniform(8, 18), depth + rng.uniform(8, 18), math.atan2(d[1], d[0]))
         ap = np.zeros((n, n), np.uint8)
         cv2.fillPoly(ap, [_px(apron, m)], 1)
         terrain[ap.astype(bool) & (terrain == GRASS)] = PAVEMENT
