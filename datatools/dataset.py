@@ -279,6 +279,14 @@ class ShardSequenceWriter:
                 self._writer.close()
             self._writer = None
 
+    def discard(self) -> None:
+        """Abort and delete every shard this writer wrote (e.g. a source skipped half-way)."""
+        self.abort()
+        for name in self.result.shards:
+            with contextlib.suppress(FileNotFoundError):
+                (self.folder / name).unlink()
+        self.result = SegmentResult([], [], [], None, None, 0, 0.0, None, None, [])
+
     # -- internals
     def _complete(self, table: pa.Table) -> pa.Table:
         lat = table.column("lat").to_numpy(zero_copy_only=False).astype(np.float64)
@@ -359,6 +367,8 @@ class ShardSequenceWriter:
         if cut:
             self._writer.write_table(table.slice(0, cut), row_group_size=ROW_GROUP_ROWS)
         rest = table.slice(cut)
+        # A copy, not a slice: a slice would keep the whole trajectory's buffers alive until the next flush.
+        rest = rest.take(pa.array(np.arange(rest.num_rows))) if rest.num_rows else rest
         self._pending = [rest] if rest.num_rows else []
         self._pending_rows = rest.num_rows
 

@@ -7,6 +7,7 @@ non-zero exit and no traceback, unless ``--debug`` is given.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -48,6 +49,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("revind: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`revind info DATASET | head`): stop quietly, as other CLI tools do.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -44,10 +44,12 @@ def floor_read_all(files: list[Path]) -> int:
     total = 0
     for f in files:
         with h5py.File(f, "r") as h:
+
             def visit(_name: str, obj: object) -> None:
                 nonlocal total
                 if isinstance(obj, h5py.Dataset):
                     total += obj[()].nbytes
+
             h.visititems(visit)
     return total
 
@@ -76,15 +78,18 @@ def timed(fn, *args):  # noqa: ANN001, ANN202
     return time.perf_counter() - t0, result
 
 
-def peak_rss_of_conversion(src: Path, out: Path, workers: int) -> float:
-    """Peak RSS (MiB) over the converting process and its workers, measured in a fresh interpreter."""
+def peak_rss_of_conversion(src: Path, out: Path) -> float:
+    """Peak RSS (MiB, VmHWM) of a conversion in a fresh interpreter, in-process (``workers=1``).
+
+    VmHWM of the exec'd process, not getrusage's maxrss, which on Linux keeps the parent's peak at fork.
+    Each worker of a parallel conversion runs this same per-file code, so its peak is the same.
+    """
     code = (
-        f"import resource, sys; sys.path.insert(0, {str(ROOT)!r})\n"
+        f"import sys; sys.path.insert(0, {str(ROOT)!r})\n"
         "from datatools.recon import convert_recon\n"
-        f"convert_recon([{str(src)!r}], {str(out)!r}, workers={workers}, progress=False)\n"
-        "own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-        "kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
-        "print(max(own, kids) / 1024)\n"
+        f"convert_recon([{str(src)!r}], {str(out)!r}, workers=1, progress=False)\n"
+        "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0].split()[1]\n"
+        "print(int(hwm) / 1024)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(proc.stdout.strip().splitlines()[-1])
@@ -117,18 +122,24 @@ def main() -> None:
         fps = {name: frames / t for name, t in (("ours", t_ours), ("gnm", t_gnm), ("floor", t_floor))}
         print(f"RECON conversion, {frames} frames of 640x480 JPEG in {len(files)} files ({nbytes / 2**20:.0f} MiB)")
         print(f"  ours ({args.workers} workers)        {fps['ours']:9.0f} frames/s")
-        print(f"  GNM way (baseline)         {fps['gnm']:9.0f} frames/s   ours/GNM   = {fps['ours'] / fps['gnm']:5.1f}x"
-              "  (target >= 5x)")
-        print(f"  h5py read-all (floor)      {fps['floor']:9.0f} frames/s   ours time / floor time = "
-              f"{t_ours / t_floor:4.2f}x  (target <= 2x)")
+        print(
+            f"  GNM way (baseline)         {fps['gnm']:9.0f} frames/s   ours/GNM   = {fps['ours'] / fps['gnm']:5.1f}x"
+            "  (target >= 5x)"
+        )
+        print(
+            f"  h5py read-all (floor)      {fps['floor']:9.0f} frames/s   ours time / floor time = "
+            f"{t_ours / t_floor:4.2f}x  (target <= 2x)"
+        )
         double = tmp / "src2"
         double.mkdir()
         for i, f in enumerate(files * 2):
             shutil.copy(f, double / f"jackal_bench_{i:04d}_r01.hdf5")
-        rss_n = peak_rss_of_conversion(tmp / "src", tmp / "rss1", args.workers)
-        rss_2n = peak_rss_of_conversion(double, tmp / "rss2", args.workers)
-        print(f"  peak RSS: N={frames} frames {rss_n:.0f} MiB, 2N={2 * frames} frames {rss_2n:.0f} MiB "
-              f"(ratio {rss_2n / rss_n:.2f}; flat means ~1.0)")
+        rss_n = peak_rss_of_conversion(tmp / "src", tmp / "rss1")
+        rss_2n = peak_rss_of_conversion(double, tmp / "rss2")
+        print(
+            f"  peak RSS: N={frames} frames {rss_n:.0f} MiB, 2N={2 * frames} frames {rss_2n:.0f} MiB "
+            f"(ratio {rss_2n / rss_n:.2f}; flat means ~1.0)"
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -149,3 +149,16 @@ def test_open_errors_are_clear(tmp_path: Path) -> None:
     (tmp_path / "d" / "dataset.json").write_text('{"format": "revind-dataset", "version": 9}')
     with pytest.raises(DatasetError, match="version 9"):
         Dataset(tmp_path / "d")
+
+
+def test_a_discarded_segment_leaves_no_shards(tmp_path: Path) -> None:
+    table, summary, digests = read_trajectory(write_recon_file(tmp_path / "a_r01.hdf5", 700))
+    with DatasetWriter(tmp_path / "ds", max_shard_rows=512) as w:
+        seg = w.segment_writer(0)
+        seg.add_trajectory(table, summary, digests)
+        assert seg.result.shards, "the first shard is written as rows arrive"
+        seg.discard()
+        assert not list(w.frames_dir.iterdir())
+        w.add_segment(seg.close())
+        w.add_trajectory(table, summary, digests)
+    assert Dataset(tmp_path / "ds").num_frames == 700
