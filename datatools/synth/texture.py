@@ -80,8 +80,8 @@ def build_texture(world: World) -> WorldTexture:
     v = np.zeros(shape, np.float32)
 
     grass = t == GRASS
-    h[grass] = (51 + 7 * n_big + 3 * n_mid)[grass]
-    s[grass] = (135 + 18 * n_big + 10 * n_fine)[grass]
+    h[grass] = np.clip(51 + 7 * n_big + 3 * n_mid, 38, 64)[grass]
+    s[grass] = np.clip(135 + 18 * n_big + 10 * n_fine, 100, 170)[grass]
     v[grass] = (136 + 9 * n_big + 6 * n_mid + 4 * n_fine)[grass]
     worn = grass & (n_patch + 0.35 * n_fine > 1.25)
     h[worn] = (22 + 2.5 * n_fine)[worn]

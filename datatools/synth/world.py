@@ -90,6 +90,12 @@ class World:
     gps_origin: tuple[float, float] = DEFAULT_GPS_ORIGIN
     _cache: dict = field(default_factory=dict, repr=False)
 
+    def __repr__(self) -> str:
+        return (
+            f"World({self.world_id!r}, seed={self.seed}, {self.size_m:.0f} m at {self.m_per_cell} m/cell, "
+            f"sun az={self.sun_azimuth:.2f} el={self.sun_elevation:.2f})"
+        )
+
     # ---- construction -------------------------------------------------------------------------
 
     @classmethod
@@ -433,8 +439,13 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         cv2.circle(canopy_bgr, ctr, int(round(crown_r / m)), green.tolist(), thickness=-1)
         # Trunk: a filled disc whose radius in cells keeps it >= 0.6 m wide on the raster.
         tr = max(1, int(round(trunk_r / m - 0.5)))
-        cv2.circle(solid, ctr, tr, float(bottom), thickness=-1)
-        cv2.circle(solid_bgr, ctr, tr, [40, 60, 85], thickness=-1)
+        if tr == 1:  # a radius-1 raster disc is a plus sign; a 3x3 square keeps it 0.75 m wide
+            corners = ((ctr[0] - 1, ctr[1] - 1), (ctr[0] + 1, ctr[1] + 1))
+            cv2.rectangle(solid, *corners, float(bottom), thickness=-1)
+            cv2.rectangle(solid_bgr, *corners, [40, 60, 85], thickness=-1)
+        else:
+            cv2.circle(solid, ctr, tr, float(bottom), thickness=-1)
+            cv2.circle(solid_bgr, ctr, tr, [40, 60, 85], thickness=-1)
     # Shrubs (in and around groves and beside plazas) and hedges across lawns: low solid obstacles
     # that a robot driving at random bumps into or has to go round.
     grass_now = (terrain == GRASS) & (solid <= 0)

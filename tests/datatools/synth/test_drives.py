@@ -1,0 +1,88 @@
+"""Exploration and traversal drives: collisions, blocked shortcuts, lawns, steps like RECON's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datatools.synth.collect import ExplorationConfig, RoutePlanner, TraversalConfig, explore, traverse
+from datatools.synth.robot import RobotConfig
+from datatools.synth.world import GRASS, PARKING, World
+
+ROBOT = RobotConfig()
+
+
+@pytest.fixture(scope="module")
+def world() -> World:
+    return World.generate(21, 200.0)
+
+
+@pytest.fixture(scope="module")
+def episodes(world: World) -> list:
+    rng = np.random.default_rng(0)
+    return [explore(world, rng, ExplorationConfig(), ROBOT) for _ in range(150)]
+
+
+def segment_blocked(world: World, a: np.ndarray, b: np.ndarray, blocked: np.ndarray) -> bool:
+    n = int(np.ceil(np.linalg.norm(b - a) / 0.05)) + 1
+    pts = a + (b - a) * np.linspace(0, 1, n)[:, None]
+    rc = world.world_to_cell(pts)
+    return bool(blocked[rc[:, 0], rc[:, 1]].any())
+
+
+def blocked_pair_fraction(world: World, episodes: list, blocked: np.ndarray) -> float:
+    total = hits = 0
+    for d in episodes:
+        p = np.asarray(d.poses)[:, :2]
+        for i in range(len(p)):
+            for k in range(10, 51, 4):  # every 4th offset: same statistic, a quarter of the work
+                if i + k < len(p):
+                    total += 1
+                    hits += segment_blocked(world, p[i], p[i + k], blocked)
+    return hits / total
+
+
+def test_exploration_collides_often_enough(episodes: list) -> None:
+    collided = np.mean([d.collision[-1] for d in episodes])
+    assert collided >= 0.2, collided
+    for d in episodes:
+        assert not any(d.collision[:-1])  # an episode ends at its first collision
+        assert len(d) <= 80 and (len(d) >= 50 or d.collision[-1] or d.outside[-1])
+
+
+def test_straight_segments_of_relabelled_pairs_are_often_blocked(world: World, episodes: list) -> None:
+    # 10-50-step pairs whose straight segment a robot of radius 0.3 m could not drive
+    frac = blocked_pair_fraction(world, episodes, world.blocked(ROBOT.radius_m))
+    assert frac >= 0.15, frac
+    # and the test can tell: a straight-line driver never produces any
+    straight = []
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        cfg = ExplorationConfig(avoid_prob=0.0, turn_sigma=0.0, sharp_turn_prob=0.0)
+        straight.append(explore(world, rng, cfg, ROBOT))
+    assert blocked_pair_fraction(world, straight, world.blocked(ROBOT.radius_m)) == 0.0
+
+
+def test_steps_are_like_recon(episodes: list) -> None:
+    dts = np.concatenate([d.dts[:-1] for d in episodes])
+    assert 3.4 < 1 / dts.mean() < 3.8
+    steps = np.concatenate([np.linalg.norm(np.diff(np.asarray(d.poses)[:, :2], axis=0), axis=1) for d in episodes])
+    assert 0.15 < np.median(steps) < 0.4
+    assert steps.max() <= ROBOT.max_linear * max(ROBOT.step_dt) + 1e-9
+
+
+def test_traversals_cross_lawns_and_lots_not_only_roads(world: World) -> None:
+    planner = RoutePlanner(world, TraversalConfig(distance_m=(40.0, 150.0)), ROBOT)
+    rng = np.random.default_rng(2)
+    drives = [traverse(world, rng, planner, ROBOT) for _ in range(12)]
+    drives = [d for d in drives if len(d)]
+    assert len(drives) >= 10
+    xy = np.concatenate([np.asarray(d.poses)[:, :2] for d in drives])
+    terrain = world.terrain_at(xy)
+    assert (terrain == GRASS).mean() > 0.15
+    assert (terrain == PARKING).mean() > 0.03
+    prefs = {d.info["preference"] for d in drives}
+    assert len(prefs) >= 2
+    ends = [np.linalg.norm(np.asarray(d.poses)[-1, :2] - np.asarray(d.poses)[0, :2]) for d in drives]
+    assert min(ends) > 20
+    assert np.mean([d.collision[-1] for d in drives]) < 0.2
