@@ -69,6 +69,30 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=_train)
 
+    e = sub.add_parser(
+        "eval-values",
+        help="rank correlation of -V with the oracle's true cost-to-go on a held-out synthetic world",
+        description="Spearman of -V (and of the straight-line distance, the baseline) against the synthetic "
+        "world's optimal cost-to-go, per head, on pairs of held-out frames within the run's training range.",
+    )
+    e.add_argument("run", metavar="RUN_DIR")
+    e.add_argument("--dataset", required=True, metavar="DATASET", help="dataset converted from the held-out drives")
+    e.add_argument("--synth", required=True, metavar="SYNTH_DIR", help="the `revind synth` output (ground truth)")
+    e.add_argument(
+        "--oracle",
+        action="append",
+        default=None,
+        metavar="HEAD=REWARD",
+        help="oracle reward (distance, grass, sunny) of a head; default: heads named like one",
+    )
+    e.add_argument("--goals", type=int, default=40)
+    e.add_argument("--starts-per-goal", type=int, default=60)
+    e.add_argument("--min-rho", type=float, default=1.0)
+    e.add_argument("--max-rho", type=float, default=None, help="default: the run's 99th percentile training rho")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_eval_values)
+
 
 def config_from_args(args: argparse.Namespace) -> IQLConfig:
     """The preset (or, with --resume, the run's stored config) with the flags given on top."""
@@ -101,4 +125,30 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.no_progress and sys.stderr.isatty(),
     )
     print(f"trained {run_dir}: rewards {', '.join(args.reward) if not args.resume else '(resumed)'} + distance head")
+    return 0
+
+
+def _eval_values(args: argparse.Namespace) -> int:
+    import json
+
+    from datatools.dataset import Dataset
+    from planner.iql.evaluate import evaluate_values, format_report
+    from planner.iql.run import load_run
+
+    rewards = None
+    if args.oracle:
+        rewards = dict(item.split("=", 1) for item in args.oracle)
+    report = evaluate_values(
+        load_run(args.run),
+        Dataset(args.dataset),
+        args.synth,
+        rewards,
+        goals=args.goals,
+        starts_per_goal=args.starts_per_goal,
+        min_rho=args.min_rho,
+        max_rho=args.max_rho,
+        seed=args.seed,
+        progress=not args.json and sys.stderr.isatty(),
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0

@@ -2,7 +2,8 @@
 
 One update (per batch, all heads at once):
 
-* the encoder runs once on ``concat(s, s')``; value and actor heads see detached features;
+* the encoder runs once on ``s`` (with gradient) and once on ``s'`` (without), for all heads together;
+  value and actor heads see detached features;
 * per head: ``L_V`` (expectile of the target twin-Q minimum), ``L_Q`` (regression to r + γ·m·V(s', g)),
   ``L_π`` (AWR); the losses are summed and stepped by three Adam optimisers (critic = encoder + every Q,
   values, actors), then every target Q moves by Polyak averaging.
@@ -105,17 +106,16 @@ class IQLLearner:
         self.optimizers = {"critic": self.critic_opt, "value": self.value_opt, "actor": self.actor_opt}
 
     def features(self, batch: TorchBatch, features_given: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        """Encoder features of ``s`` and ``s'`` from ONE encoder call on both."""
-        n = batch.obs.shape[0]
+        """Encoder features of ``s`` (with gradient, for the critics) and ``s'`` (without: only V(s') uses
+        them), each computed once per batch and shared by every head."""
         if features_given:
             return batch.obs, batch.next_obs
-        both = torch.cat([batch.obs, batch.next_obs])
+        with torch.no_grad():
+            next_feat = self.model.encoder(batch.next_obs)
         if self.train_encoder:
-            feats = self.model.encoder(both)
-        else:
-            with torch.no_grad():
-                feats = self.model.encoder(both)
-        return feats[:n], feats[n:]
+            return self.model.encoder(batch.obs), next_feat
+        with torch.no_grad():
+            return self.model.encoder(batch.obs), next_feat
 
     def update(self, batch: TorchBatch, *, features_given: bool = False) -> dict[str, float]:
         cfg = self.config
@@ -272,6 +272,7 @@ def run_updates(
             t_last, s_last = now, step
             if metrics is not None:
                 metrics.flush_row(step, {"steps_per_s": rate})
+                metrics.write()
             postfix = {"steps/s": f"{rate:.1f}"}
             postfix.update({k.split("/")[0] + ":q": f"{v:.3g}" for k, v in info.items() if k.endswith("/q_loss")})
             bar.set_postfix(postfix, refresh=False)

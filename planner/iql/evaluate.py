@@ -1,0 +1,243 @@
+"""How well −V ranks true costs on a held-out synthetic world (the synthetic-world ground truth).
+
+Pairs: goal frames drawn from the held-out world's drives, and for each goal start frames of any drive
+within ``min_rho..max_rho`` metres (default max: the run's 99th-percentile training ρ, since V is not
+trusted beyond what it was trained on). Goal vectors come from the TRUE poses (ground truth x, y, yaw),
+so this measures the value function, not the world-frame derivation.
+
+Per reward, against the oracle's optimal cost-to-go on the true raster (``datatools.synth.oracle``):
+
+* Spearman of −V and of ρ alone (the straight-line baseline) with the oracle cost;
+* partial Spearman of −V controlling for ρ (ranks, then the partial correlation);
+* both Spearmans on "detour" pairs, whose oracle distance path is ≥ 1.3x the straight line;
+* within ρ bins, the rank correlation of −V with the oracle cost (does it rank the costlier routes
+  higher at equal distance?), averaged over bins weighted by their pair counts.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+from scipy.stats import spearmanr
+from tqdm import tqdm
+
+from datatools.dataset import Dataset
+from planner.geometry import relative_goal
+from planner.iql.errors import RunError, TrainingInputError
+from planner.iql.frames_cache import frames_for
+from planner.iql.run import TrainedRun
+from planner.iql.sampler import DISTANCE_HEAD
+
+DETOUR_RATIO = 1.3
+ORACLE_REWARDS: dict[str, dict[str, float]] = {
+    "distance": {"base": -1.0},
+    "grass": {"base": -1.0, "grass": 0.75},
+    "sunny": {"base": -1.0, "sunny": 0.75},
+}
+
+
+@dataclass
+class Pairs:
+    start: np.ndarray
+    """Dataset rows of the start frames."""
+    goal: np.ndarray
+    world: np.ndarray
+    start_xy: np.ndarray
+    goal_xy: np.ndarray
+    goal_vec: np.ndarray
+    rho: np.ndarray
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    if len(a) < 3:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
+
+
+def partial_spearman(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
+    """Rank correlation of x and y with the (rank-linear) effect of z removed."""
+    rxy, rxz, ryz = spearman(x, y), spearman(x, z), spearman(y, z)
+    denom = np.sqrt(max(1e-12, (1 - rxz**2) * (1 - ryz**2)))
+    return float((rxy - rxz * ryz) / denom)
+
+
+def within_bins_spearman(x: np.ndarray, y: np.ndarray, rho: np.ndarray, bins: int = 5) -> float:
+    """Pair-count-weighted mean Spearman of x and y within quantile bins of rho."""
+    edges = np.quantile(rho, np.linspace(0, 1, bins + 1))
+    which = np.clip(np.searchsorted(edges, rho, side="right") - 1, 0, bins - 1)
+    total, weight = 0.0, 0
+    for b in range(bins):
+        sel = which == b
+        if sel.sum() >= 10:
+            total += spearman(x[sel], y[sel]) * sel.sum()
+            weight += int(sel.sum())
+    return total / weight if weight else float("nan")
+
+
+def ground_truth_for(dataset: Dataset, synth_dir: Path) -> dict[str, np.ndarray]:
+    """Ground-truth columns aligned with the dataset's rows (joined on traj_id, step)."""
+    gt = pq.read_table(synth_dir / "ground_truth.parquet", columns=["traj_id", "step", "world_id", "x", "y", "yaw"])
+    key = {
+        (t, int(s)): i
+        for i, (t, s) in enumerate(zip(gt.column("traj_id").to_pylist(), gt.column("step").to_pylist(), strict=True))
+    }
+    frames = dataset.read_columns(["traj_id", "step"])
+    rows = [
+        key.get((t, int(s)), -1)
+        for t, s in zip(frames.column("traj_id").to_pylist(), frames.column("step").to_pylist(), strict=True)
+    ]
+    rows_a = np.asarray(rows)
+    if (rows_a < 0).any():
+        raise TrainingInputError(
+            f"{int((rows_a < 0).sum())} frames have no ground truth",
+            path=synth_dir,
+            hint="convert the synth output's HDF5 files into this dataset",
+        )
+    return {
+        c: np.asarray(gt.column(c).to_pylist() if c == "world_id" else gt.column(c).to_numpy())[rows_a]
+        for c in ("world_id", "x", "y", "yaw")
+    }
+
+
+def sample_pairs(
+    gt: Mapping[str, np.ndarray], goals: int, starts_per_goal: int, min_rho: float, max_rho: float, seed: int = 0
+) -> Pairs:
+    rng = np.random.default_rng(seed)
+    xy = np.stack([gt["x"], gt["y"]], 1)
+    n = len(xy)
+    start, goal = [], []
+    for g in rng.permutation(n):
+        d = np.hypot(*(xy - xy[g]).T)
+        ok = np.nonzero((d >= min_rho) & (d <= max_rho) & (gt["world_id"] == gt["world_id"][g]))[0]
+        if len(ok) < starts_per_goal // 2:
+            continue
+        pick = rng.choice(ok, size=min(starts_per_goal, len(ok)), replace=False)
+        start += pick.tolist()
+        goal += [g] * len(pick)
+        if len(set(goal)) >= goals:
+            break
+    s, gl = np.asarray(start), np.asarray(goal)
+    vec = relative_goal(gt["x"][s], gt["y"][s], gt["yaw"][s], gt["x"][gl], gt["y"][gl])
+    return Pairs(s, gl, np.asarray(gt["world_id"])[gl], xy[s], xy[gl], vec, vec[:, 2].astype(np.float64))
+
+
+def oracle_costs(
+    synth_dir: Path, pairs: Pairs, terrain_reward: Mapping[str, float], progress: bool = False
+) -> np.ndarray:
+    """Optimal cost from each pair's start to its goal on the true raster (one Dijkstra per goal)."""
+    from datatools.synth.oracle import cost_to_go
+    from datatools.synth.world import World
+
+    manifest = json.loads((synth_dir / "synth.json").read_text())
+    files = {w["world_id"]: synth_dir / w["world_file"] for w in manifest["worlds"]}
+    out = np.full(len(pairs.start), np.inf)
+    worlds: dict[str, Any] = {}
+    goals = np.unique(pairs.goal)
+    for g in tqdm(goals, desc="oracle", disable=not progress):
+        sel = np.nonzero(pairs.goal == g)[0]
+        wid = str(pairs.world[sel[0]])
+        world = worlds.setdefault(wid, World.load(files[wid]))
+        field = cost_to_go(world, pairs.goal_xy[sel[0]], terrain_reward)
+        rc = world.world_to_cell(pairs.start_xy[sel])
+        inside = (rc[:, 0] >= 0) & (rc[:, 0] < field.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < field.shape[1])
+        vals = np.full(len(sel), np.inf)
+        vals[inside] = field[rc[inside, 0], rc[inside, 1]]
+        out[sel] = vals
+    return out
+
+
+def evaluate_values(
+    run: TrainedRun,
+    dataset: Dataset,
+    synth_dir: str | Path,
+    rewards: Mapping[str, str] | None = None,
+    *,
+    goals: int = 40,
+    starts_per_goal: int = 60,
+    min_rho: float = 1.0,
+    max_rho: float | None = None,
+    seed: int = 0,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """The Spearman report of ``run`` on the held-out frames of ``dataset`` (see the module docstring).
+
+    ``rewards`` maps a head name to an oracle reward name (``distance``, ``grass``, ``sunny``); by default
+    every head whose name is one of those.
+    """
+    synth_dir = Path(synth_dir)
+    if rewards is None:
+        rewards = {h: h for h in run.head_names if h in ORACLE_REWARDS}
+    for head, oracle in rewards.items():
+        if head not in run.head_names:
+            raise RunError(f"no head {head!r}", path=run.run_dir, field="reward")
+        if oracle not in ORACLE_REWARDS:
+            raise TrainingInputError(
+                f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(ORACLE_REWARDS)}"
+            )
+    gt = ground_truth_for(dataset, synth_dir)
+    max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
+    pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    frames = frames_for(dataset, run.image_size, progress=progress)
+    feats = run.encode(np.asarray(frames[np.unique(pairs.start)]))
+    row_of = {int(r): i for i, r in enumerate(np.unique(pairs.start))}
+    f = feats[[row_of[int(r)] for r in pairs.start]]
+    distance_cost = oracle_costs(synth_dir, pairs, ORACLE_REWARDS["distance"], progress)
+    path_m = distance_cost * _nominal_step()
+    report: dict[str, Any] = {
+        "pairs": int(len(pairs.start)),
+        "goals": int(len(np.unique(pairs.goal))),
+        "rho_range_m": [min_rho, max_rho],
+        "heads": {},
+    }
+    for head, oracle in rewards.items():
+        cost = (
+            distance_cost if oracle == "distance" else oracle_costs(synth_dir, pairs, ORACLE_REWARDS[oracle], progress)
+        )
+        ok = np.isfinite(cost) & np.isfinite(path_m)
+        neg_v = -run.value(f, pairs.goal_vec, head)
+        rho = pairs.rho
+        detour = ok & (path_m >= DETOUR_RATIO * rho)
+        report["heads"][head] = {
+            "oracle": oracle,
+            "pairs": int(ok.sum()),
+            "spearman_neg_v": spearman(neg_v[ok], cost[ok]),
+            "spearman_rho": spearman(rho[ok], cost[ok]),
+            "partial_spearman_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
+            "detour_pairs": int(detour.sum()),
+            "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
+            "detour_spearman_rho": spearman(rho[detour], cost[detour]),
+            "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
+        }
+    report["distance_head_is"] = DISTANCE_HEAD
+    return report
+
+
+def _nominal_step() -> float:
+    from datatools.synth.oracle import NOMINAL_STEP_M
+
+    return NOMINAL_STEP_M
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [
+        f"{report['pairs']} pairs ({report['goals']} goals), rho {report['rho_range_m'][0]:.1f}.."
+        f"{report['rho_range_m'][1]:.1f} m"
+    ]
+    lines.append(
+        f"{'head':<10} {'oracle':<8} {'-V':>6} {'rho':>6} {'partial':>8} {'detour -V':>10} "
+        f"{'detour rho':>10} {'in-bin -V':>10}"
+    )
+    for head, h in report["heads"].items():
+        lines.append(
+            f"{head:<10} {h['oracle']:<8} {h['spearman_neg_v']:6.3f} {h['spearman_rho']:6.3f} "
+            f"{h['partial_spearman_given_rho']:8.3f} {h['detour_spearman_neg_v']:10.3f} "
+            f"{h['detour_spearman_rho']:10.3f} {h['within_rho_bins_spearman']:10.3f}   "
+            f"(detour pairs {h['detour_pairs']})"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,99 @@
+"""The Spearman evaluation end to end on a hand-made world: a wall that makes some pairs detour."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from datatools.dataset import Dataset
+from datatools.synth.world import GRASS, PAVEMENT, World
+from planner.iql.evaluate import evaluate_values, format_report
+from planner.iql.run import load_run
+from planner.iql.train import train
+from tests.planner.iql.test_train_run import tiny_config
+from tests.planner.iql.toy_data import make_dataset, write_reward
+
+CELL = 0.25
+SIZE = 160  # cells: a 40 m square
+
+
+def walled_world() -> World:
+    terrain = np.full((SIZE, SIZE), PAVEMENT, dtype=np.uint8)
+    terrain[:, SIZE // 2 :] = GRASS
+    solid = np.zeros((SIZE, SIZE), dtype=np.float32)
+    solid[40:120, 78:82] = 2.0  # a 20 m wall at x = 20 m
+    zeros = np.zeros((SIZE, SIZE), dtype=np.float32)
+    return World(
+        world_id="w0",
+        seed=0,
+        m_per_cell=CELL,
+        terrain=terrain,
+        solid_height=solid,
+        canopy_bottom=zeros,
+        canopy_top=zeros,
+        sunny=np.ones((SIZE, SIZE), bool),
+        markings=np.zeros((SIZE, SIZE), np.uint8),
+        solid_bgr=np.zeros((SIZE, SIZE, 3), np.uint8),
+        canopy_bgr=np.zeros((SIZE, SIZE, 3), np.uint8),
+        sun_azimuth=0.0,
+        sun_elevation=0.8,
+    )
+
+
+@pytest.fixture(scope="module")
+def synth_like(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, Path]:
+    root = tmp_path_factory.mktemp("evalworld")
+    ds = make_dataset(root / "ds", [60, 60, 60], seed=3)
+    write_reward(ds, "grass")
+    world = walled_world()
+    (root / "synth" / "worlds").mkdir(parents=True)
+    world.save(root / "synth" / "worlds" / "w0.npz")
+    (root / "synth" / "synth.json").write_text(
+        json.dumps({"worlds": [{"world_id": "w0", "split": "heldout", "world_file": "worlds/w0.npz"}]})
+    )
+    # True poses: frames scattered on both sides of the wall (the dataset's own odometry is irrelevant).
+    rng = np.random.default_rng(0)
+    t = ds.read_columns(["traj_id", "step"])
+    n = t.num_rows
+    x = np.where(rng.random(n) < 0.5, rng.uniform(14, 19, n), rng.uniform(21, 26, n))
+    gt = pa.table(
+        {
+            "traj_id": t.column("traj_id"),
+            "step": t.column("step"),
+            "world_id": ["w0"] * n,
+            "x": x,
+            "y": rng.uniform(12, 28, n),
+            "yaw": rng.uniform(-np.pi, np.pi, n),
+        }
+    )
+    pq.write_table(gt, root / "synth" / "ground_truth.parquet")
+    return ds, root / "synth"
+
+
+def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
+    ds, synth = synth_like
+    run = load_run(train(ds.path, ["grass"], tmp_path / "run", tiny_config(steps=5)))
+    report = evaluate_values(
+        run,
+        ds,
+        synth,
+        {"grass": "grass", "distance": "distance"},
+        goals=15,
+        starts_per_goal=20,
+        min_rho=1.0,
+        max_rho=8.0,
+    )
+    assert report["pairs"] >= 200 and set(report["heads"]) == {"grass", "distance"}
+    dist = report["heads"]["distance"]
+    # Across the wall the oracle detours: those pairs exist, and there rho alone ranks worse than overall.
+    assert dist["detour_pairs"] > 20
+    assert dist["spearman_rho"] > 0.5 and dist["detour_spearman_rho"] < dist["spearman_rho"]
+    for h in report["heads"].values():
+        for key in ("spearman_neg_v", "partial_spearman_given_rho", "within_rho_bins_spearman"):
+            assert np.isfinite(h[key]) and -1 <= h[key] <= 1
+    assert "distance" in format_report(report)
