@@ -71,7 +71,7 @@ class Exposure:
             noise_sigma=float(rng.uniform(2.0, 5.0)),
             jpeg_quality=int(rng.integers(80, 96)),
             noise_seed=int(rng.integers(1 << 30)),
-            auto_exposure=float(rng.uniform(0.6, 1.0)),
+            auto_exposure=float(rng.uniform(0.4, 0.9)),
         )
 
 
@@ -197,28 +197,25 @@ class Camera:
         """
         x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
         c, s = math.cos(yaw), math.sin(yaw)
-        wdx = col_dirs[:, 0] * c - col_dirs[:, 1] * s
-        wdy = col_dirs[:, 0] * s + col_dirs[:, 1] * c
         m = world.m_per_cell
+        wdx = ((col_dirs[:, 0] * c - col_dirs[:, 1] * s) / m).astype(np.float32)
+        wdy = ((col_dirs[:, 0] * s + col_dirs[:, 1] * c) / m).astype(np.float32)
         n_rows, n_cols = world.shape
-        px = x + wdx[:, None] * distances[None, :]
-        py = y + wdy[:, None] * distances[None, :]
-        ci = np.floor(px / m).astype(np.int64)
-        ri = np.floor(py / m).astype(np.int64)
-        inside = (ci >= 0) & (ci < n_cols) & (ri >= 0) & (ri < n_rows)
-        flat = np.where(inside, ri * n_cols + ci, 0)
-        solid_h = np.where(inside, world.solid_height.ravel()[flat], BOUNDARY_HEIGHT_M)
-        hit = solid_h > 0
+        d32 = distances.astype(np.float32)
+        cx = np.float32(x / m) + wdx[:, None] * d32[None, :]  # cell coordinates of the samples
+        cy = np.float32(y / m) + wdy[:, None] * d32[None, :]
+        inside = (cx >= 0) & (cx < n_cols) & (cy >= 0) & (cy < n_rows)
+        flat = np.where(inside, cy.astype(np.int32) * n_cols + cx.astype(np.int32), 0)
+        hit = ~inside | world.solid_mask().ravel()[flat]
         k_s = np.argmax(hit, axis=1)
         cols = np.arange(len(col_dirs))
         has_s = hit[cols, k_s]
         d_s = np.where(has_s, distances[k_s], np.inf)
-        h_s = solid_h[cols, k_s]
+        in_s = inside[cols, k_s]
         idx_s = flat[cols, k_s]
-        col_s = np.where(
-            inside[cols, k_s][:, None], world.solid_bgr.reshape(-1, 3)[idx_s].astype(np.float32), BOUNDARY_BGR
-        )
-        crown = np.where(inside, world.canopy_top.ravel()[flat], 0.0) > 0
+        h_s = np.where(in_s, world.solid_height.ravel()[idx_s], BOUNDARY_HEIGHT_M)
+        col_s = np.where(in_s[:, None], world.solid_bgr.reshape(-1, 3)[idx_s].astype(np.float32), BOUNDARY_BGR)
+        crown = inside & world.crown_mask().ravel()[flat]
         crown &= np.arange(len(distances))[None, :] < np.where(has_s, k_s, len(distances))[:, None]
         k_c = np.argmax(crown, axis=1)
         has_c = crown[cols, k_c]
@@ -250,7 +247,9 @@ class Camera:
         dmy = np.mod(wy * scale, DETAIL_TEXELS).astype(np.float32)
         detail = cv2.remap(tex.detail, dmx, dmy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         k = self._k_const + self._k_detail * detail
-        img = ground.astype(np.float32) * k[..., None] + self._bg_w
+        img = ground.astype(np.float32)
+        img *= k[..., None]
+        img += self._bg_w
 
         self._draw_obstacles(world, pose, img)
 
@@ -291,9 +290,17 @@ class Camera:
             bot = np.where(has, bot, -np.inf).astype(np.float32)
             haze = np.clip((dd - cfg.haze_start_m) / (cfg.max_range_m - cfg.haze_start_m), 0, 1)[:, None] * 0.85
             colour = colour * lit * (1 - haze) + HAZE_BGR * haze
-            mask = (self._rows >= top[None, :] - 0.5) & (self._rows <= bot[None, :] + 0.5)
-            obst = colour[None, :, :] * self._obstacle_grain[..., None]
-            np.copyto(img, obst, where=mask[..., None])
+            # Only the band of rows and columns the spans touch.
+            hit_cols = np.flatnonzero(has)
+            c0, c1 = int(hit_cols[0]), int(hit_cols[-1]) + 1
+            r0 = max(0, int(math.floor(float(top[has].min()) - 0.5)))
+            r1 = min(self.height, int(math.ceil(float(bot[has].max()) + 0.5)) + 1)
+            if r0 >= r1:
+                continue
+            rows = self._rows[r0:r1]
+            mask = (rows >= top[None, c0:c1] - 0.5) & (rows <= bot[None, c0:c1] + 0.5)
+            obst = colour[None, c0:c1, :] * self._obstacle_grain[r0:r1, c0:c1, None]
+            np.copyto(img[r0:r1, c0:c1], obst, where=mask[..., None])
 
     def render_jpeg(self, world: World, pose: np.ndarray, exposure: Exposure | None = None) -> bytes:
         ex = exposure or Exposure()

@@ -29,9 +29,10 @@ class ExplorationConfig:
     speed: tuple[float, float] = (0.6, 1.2)  # m/s, resampled now and then
     speed_resample_prob: float = 0.1
     turn_decay: float = 0.8  # angular velocity random process: w <- decay * w + N(0, turn_sigma)
-    turn_sigma: float = 0.3
+    turn_sigma: float = 0.2
     sharp_turn_prob: float = 0.02
-    avoid_prob: float = 0.55  # chance an episode's driver steers round obstacles (else drives blind)
+    avoid_prob: float = 0.8  # chance an episode's driver steers round obstacles (else drives blind)
+    lapse_prob: float = 0.5  # chance such a driver stops steering round obstacles part-way
     avoid_range_m: float = 2.2
     intent_drift: float = 0.02  # rad per step of the avoiding driver's intended heading
     face_obstacle_prob: float = 0.85  # start facing the nearest obstacle
@@ -125,18 +126,29 @@ def explore(
         h = _heading_to_nearest_obstacle(world, pose, rng)
         if h is not None:
             pose[2] = float(wrap_angle(h))
-    drive.info = {"avoid": avoid}
+    # Some careful drivers lapse part-way (stop steering round things), as a distracted operator would.
+    lapse_step = int(rng.integers(15, n_steps)) if avoid and rng.random() < cfg.lapse_prob else n_steps + 1
+    drive.info = {"avoid": avoid, "lapse_step": lapse_step if lapse_step <= n_steps else None}
     speed = float(rng.uniform(*cfg.speed))
     intent = float(pose[2])
     w = 0.0
     side = 0.0
     cand = np.radians(np.arange(-105.0, 106.0, 15.0))
     drive.add(pose)
-    for _ in range(n_steps - 1):
+    for step in range(n_steps - 1):
+        lapsed = step >= lapse_step
+        if step == lapse_step:
+            nxt = _heading_to_nearest_obstacle(world, pose, rng, 1.5, 7.0)
+            if nxt is not None and abs(float(wrap_angle(nxt - pose[2]))) < 1.2:
+                intent = nxt
         if rng.random() < cfg.speed_resample_prob:
             speed = float(rng.uniform(*cfg.speed))
         v = speed
-        if avoid:
+        if avoid and lapsed:
+            # still heading for the intended direction, no longer steering round what is in the way
+            intent += rng.normal(0, cfg.intent_drift)
+            w = 2.0 * float(wrap_angle(intent - pose[2])) + rng.normal(0, 0.1)
+        elif avoid:
             # Head for a slowly drifting intended direction; when it is blocked, take the clear
             # heading nearest to it, keeping to one side, which drives the robot round obstacles.
             intent += rng.normal(0, cfg.intent_drift)

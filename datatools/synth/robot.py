@@ -96,15 +96,21 @@ def ray_ranges(
     """Distance along each ray (relative angle, radians CCW from forward) to the first obstacle cell
     (or, with ``inflate_m``, the first cell within that distance of one); ``inf`` when nothing within
     ``max_range``. The map edge counts as an obstacle."""
-    d = np.arange(step, max_range + 1e-9, step)
+    d = np.arange(step, max_range + 1e-9, step, dtype=np.float32)
     ang = float(pose[2]) + np.asarray(rel_angles, np.float64)
-    px = float(pose[0]) + np.cos(ang)[:, None] * d[None, :]
-    py = float(pose[1]) + np.sin(ang)[:, None] * d[None, :]
-    pts = np.stack([px, py], axis=-1)
-    mask = world.blocked(inflate_m) if inflate_m > 0 else world.solid_height > 0
-    hit = world._lookup(mask, pts, True).astype(bool)
+    m = world.m_per_cell
+    n_rows, n_cols = world.shape
+    # cell coordinates directly (this runs for every frame: avoid the generic lookups)
+    cx = float(pose[0]) / m + (np.cos(ang).astype(np.float32) / m)[:, None] * d[None, :]
+    cy = float(pose[1]) / m + (np.sin(ang).astype(np.float32) / m)[:, None] * d[None, :]
+    ci = np.floor(cx).astype(np.int32)
+    ri = np.floor(cy).astype(np.int32)
+    inside = (ci >= 0) & (ci < n_cols) & (ri >= 0) & (ri < n_rows)
+    mask = world.blocked(inflate_m) if inflate_m > 0 else world.solid_mask()
+    flat = np.where(inside, ri * n_cols + ci, 0)
+    hit = ~inside | mask.ravel()[flat]
     first = np.argmax(hit, axis=1)
-    return np.where(hit[np.arange(len(ang)), first], d[first], np.inf)
+    return np.where(hit[np.arange(len(ang)), first], d[first].astype(np.float64), np.inf)
 
 
 def sensor_readings(

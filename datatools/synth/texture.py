@@ -83,7 +83,7 @@ def build_texture(world: World) -> WorldTexture:
     h[grass] = np.clip(51 + 7 * n_big + 3 * n_mid, 38, 64)[grass]
     s[grass] = np.clip(135 + 18 * n_big + 10 * n_fine, 100, 170)[grass]
     v[grass] = (136 + 9 * n_big + 6 * n_mid + 4 * n_fine)[grass]
-    worn = grass & (n_patch + 0.35 * n_fine > 1.25)
+    worn = grass & (n_patch + 0.35 * n_fine > 1.05)
     h[worn] = (22 + 2.5 * n_fine)[worn]
     s[worn] = (68 + 8 * n_fine)[worn]
     v[worn] = (138 + 6 * n_fine)[worn]

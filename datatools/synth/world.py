@@ -264,6 +264,18 @@ class World:
             self._cache[key] = dist_cells * self.m_per_cell <= radius_m
         return self._cache[key]
 
+    def solid_mask(self) -> np.ndarray:
+        """Cells holding an obstacle (cached)."""
+        if "solid_mask" not in self._cache:
+            self._cache["solid_mask"] = self.solid_height > 0
+        return self._cache["solid_mask"]
+
+    def crown_mask(self) -> np.ndarray:
+        """Cells under a tree crown (cached)."""
+        if "crown_mask" not in self._cache:
+            self._cache["crown_mask"] = self.canopy_top > 0
+        return self._cache["crown_mask"]
+
     def obstacle_distance(self) -> np.ndarray:
         """Metres from each cell centre to the nearest obstacle cell centre (cached)."""
         if "obstacle_distance" not in self._cache:
