@@ -16,7 +16,7 @@ from labelers.label_studio import export_tasks, suggest
 from planner.cli import main
 from tests.labelers.helpers import grass_pattern_dataset
 
-FAST = ClassifierConfig(epochs=6, batch_size=32, threads=2, min_labelled=10)
+FAST = ClassifierConfig(epochs=6, batch_size=32, threads=1, min_labelled=10)
 
 
 def write_labels(ds: Dataset, name: str, values: np.ndarray) -> None:
@@ -123,7 +123,7 @@ def test_pool_inference_equals_inline(tmp_path: Path) -> None:
     partial = np.full(len(truth_arr), np.nan, np.float32)
     partial[::10] = truth_arr[::10]
     write_labels(ds, "few", partial)
-    config = ClassifierConfig(epochs=1, threads=2, min_labelled=10)
+    config = ClassifierConfig(epochs=1, threads=1, min_labelled=10)
     run_classifier(ds, "inline", "few", config, workers=1, progress=False)
     pooled = run_classifier(ds, "pooled", "few", config, workers=2, progress=False)
     assert pooled.computed == [0]
