@@ -1,0 +1,49 @@
+"""A synthetic RECON-style world with ground truth (issue 3).
+
+The pieces, each in its own module:
+
+- :mod:`~datatools.synth.world`: :class:`World` (seeded office-park rasters at 0.25 m per cell:
+  terrain, obstacles, crowns, sun mask; save/load; world <-> cell <-> lat/lon);
+- :mod:`~datatools.synth.texture`: ground colours that meet the paper's HSV thresholds;
+- :mod:`~datatools.synth.camera`: :class:`Camera` (egocentric render, JPEG, camera-footprint truth);
+- :mod:`~datatools.synth.robot`: unicycle kinematics, collisions, GPS / odometry / compass models;
+- :mod:`~datatools.synth.collect`: exploration episodes and scripted traversals;
+- :mod:`~datatools.synth.sim`: :class:`SimEnv`, the closed loop;
+- :mod:`~datatools.synth.oracle`: :func:`cost_to_go`, :func:`optimal_path` on the true raster;
+- :mod:`~datatools.synth.build`: ``revind synth`` (HDF5 files + ground truth; the output layout is
+  documented there), :mod:`~datatools.synth.presets` (bench / demo / tiny), :mod:`~datatools.synth.preview`.
+"""
+
+from datatools.synth.camera import Camera, CameraConfig, Exposure
+from datatools.synth.oracle import (
+    DISTANCE_REWARD,
+    GRASS_REWARD,
+    SUNNY_REWARD,
+    cost_to_go,
+    optimal_path,
+    optimal_paths,
+    path_stats,
+)
+from datatools.synth.sim import Observation, SimEnv
+from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
+
+__all__ = [
+    "DISTANCE_REWARD",
+    "GRASS",
+    "GRASS_REWARD",
+    "PARKING",
+    "PAVEMENT",
+    "SUNNY_REWARD",
+    "TERRAIN_NAMES",
+    "Camera",
+    "CameraConfig",
+    "Exposure",
+    "Observation",
+    "SimEnv",
+    "World",
+    "WorldConfig",
+    "cost_to_go",
+    "optimal_path",
+    "optimal_paths",
+    "path_stats",
+]

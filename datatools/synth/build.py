@@ -89,11 +89,11 @@ def under_robot_offsets(radius: float, spacing: float = 0.1) -> np.ndarray:
     return np.stack([xx[keep], yy[keep]], axis=1)
 
 
-def _record_drive(task: tuple[str, str, int, int]) -> dict | None:
+def _record_drive(task: tuple[str, str, int]) -> dict | None:
     """Simulate one drive, write its HDF5 file, return its ground-truth columns and summary."""
     from datatools.synth.recon_writer import write_recon_hdf5
 
-    world_id, kind, k, _ = task
+    world_id, kind, k = task
     assert _CONFIG is not None
     cfg = _CONFIG
     world = _WORLDS[world_id]
@@ -257,9 +257,9 @@ def run_synth(
         tasks = []
         for s in specs:
             if s["split"] == "train":
-                tasks += [(s["world_id"], "exploration", k, 0) for k in range(cfg.episodes_per_world)]
+                tasks += [(s["world_id"], "exploration", k) for k in range(cfg.episodes_per_world)]
             else:
-                tasks += [(s["world_id"], "traversal", k, 0) for k in range(cfg.traversals_per_world)]
+                tasks += [(s["world_id"], "traversal", k) for k in range(cfg.traversals_per_world)]
         results: list[dict] = []
         t_drive = time.perf_counter()
         bar = tqdm(total=len(tasks), desc="drives", disable=not show)

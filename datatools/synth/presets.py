@@ -3,7 +3,7 @@
 - ``bench``: the fixed benchmark set every later figure uses: 4 training worlds x 500 exploration
   episodes and 2 held-out worlds x 20 traversals, 400 m worlds, 160x120 images, seed 0.
 - ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 200 episodes and one
-  held-out world x 12 traversals at 160x120.
+  held-out world x 12 traversals (60-200 m apart end to end) at 160x120.
 - ``tiny``: for tests: one 120 m training world x 8 episodes and one held-out world x 2 short
   traversals at 160x120 (seconds).
 """
@@ -61,6 +61,7 @@ PRESETS: dict[str, SynthConfig] = {
         episodes_per_world=200,
         traversals_per_world=12,
         world=WorldConfig(size_m=300.0),
+        traversal=TraversalConfig(distance_m=(60.0, 200.0)),
     ),
     "tiny": SynthConfig(
         preset="tiny",

@@ -73,7 +73,7 @@ def build_texture(world: World) -> WorldTexture:
     n_fine = smooth_noise(rng, shape, 1.0)
     n_mid = smooth_noise(rng, shape, 1.0 / m)  # ~1 m blobs
     n_big = smooth_noise(rng, shape, 5.0 / m)  # ~5 m blobs
-    n_patch = smooth_noise(rng, shape, 2.5 / m)
+    n_patch = smooth_noise(rng, shape, 4.0 / m)
 
     h = np.zeros(shape, np.float32)
     s = np.zeros(shape, np.float32)
@@ -82,8 +82,8 @@ def build_texture(world: World) -> WorldTexture:
     grass = t == GRASS
     h[grass] = np.clip(51 + 7 * n_big + 3 * n_mid, 38, 64)[grass]
     s[grass] = np.clip(135 + 18 * n_big + 10 * n_fine, 100, 170)[grass]
-    v[grass] = (136 + 9 * n_big + 6 * n_mid + 4 * n_fine)[grass]
-    worn = grass & (n_patch + 0.35 * n_fine > 1.05)
+    v[grass] = (138 + 13 * n_big + 6 * n_mid + 4 * n_fine)[grass]
+    worn = grass & (n_patch + 0.35 * n_fine > 0.95)
     h[worn] = (22 + 2.5 * n_fine)[worn]
     s[worn] = (68 + 8 * n_fine)[worn]
     v[worn] = (138 + 6 * n_fine)[worn]
@@ -91,7 +91,7 @@ def build_texture(world: World) -> WorldTexture:
     pave = t == PAVEMENT
     h[pave] = 18 + 2 * n_big[pave]
     s[pave] = (18 + 4 * n_big + 3 * n_fine)[pave]
-    v[pave] = (142 + 8 * n_big + 5 * n_mid + 4 * n_fine)[pave]
+    v[pave] = (144 + 12 * n_big + 5 * n_mid + 4 * n_fine)[pave]
     park = t == PARKING
     h[park] = 20
     s[park] = (10 + 3 * n_fine)[park]
