@@ -17,7 +17,7 @@ import pyarrow as pa
 from scipy.spatial import cKDTree
 
 from datatools.dataset import Dataset
-from planner.geometry import relative_goal
+from planner.geometry import relative_goal, value_from_steps
 from planner.graph.errors import GraphError
 from planner.graph.model import DISTANCE_GRAPH, EDGE_COST_MODES, ValueModel, edge_costs
 from planner.graph.prune import prune_edges
@@ -250,25 +250,31 @@ def evaluate_pairs(
     rewards: Sequence[str] | None,
     batch_size: int,
     progress: Callable[[int], None] | None = None,
+    steps: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Heads on directed pairs, in batches: ``steps``; unless ``rewards`` is None also ``v_dist`` and
-    ``v:<reward>`` arrays (M,)."""
+    """Heads on directed pairs, in batches: ``steps`` (the distance head, unless given) and, unless
+    ``rewards`` is None, ``v_dist`` and ``v:<reward>`` arrays (M,).
+
+    ``v_dist`` is ``value_from_steps(steps)``: the contract's step estimate is ``steps_from_value`` of the
+    distance head's V, and the two are exact inverses, so the distance head runs once per pair, not twice.
+    """
     m = len(pairs)
-    out = {"steps": np.empty(m)}
+    out = {"steps": np.empty(m) if steps is None else np.asarray(steps, dtype=np.float64)}
     if rewards is not None:
-        out |= {"v_dist": np.empty(m)} | {f"v:{r}": np.empty(m) for r in rewards}
+        out |= {f"v:{r}": np.empty(m) for r in rewards}
     for a in range(0, m, batch_size):
         b = min(m, a + batch_size)
         src, dst = pairs[a:b, 0], pairs[a:b, 1]
         feats = features[src]
         goals = pair_goals(nodes, src, dst)
-        out["steps"][a:b] = model.steps(feats, goals)
-        if rewards is not None:
-            out["v_dist"][a:b] = model.distance_value(feats, goals)
-            for r in rewards:
-                out[f"v:{r}"][a:b] = model.value(feats, goals, r)
+        if steps is None:
+            out["steps"][a:b] = model.steps(feats, goals)
+        for r in rewards or ():
+            out[f"v:{r}"][a:b] = model.value(feats, goals, r)
         if progress is not None:
             progress(b - a)
+    if rewards is not None:
+        out["v_dist"] = value_from_steps(out["steps"], model.gamma)
     return out
 
 
@@ -306,12 +312,16 @@ def build_graph(
     graph_rewards = [r for r in rewards if r != DISTANCE_GRAPH]
     nt = len(temporal)
     # The distance head decides which pairs become edges; the value heads run only on those.
-    with tqdm(total=len(cand), desc="distance head on candidate pairs", unit="pair", disable=not progress) as bar:
-        cand_steps = evaluate_pairs(model, features, nodes, cand, None, config.batch_size, bar.update)["steps"]
-    learned_mask = cand_steps < config.tau_steps
-    pairs = np.concatenate([temporal, cand[learned_mask]])
+    both = np.concatenate([temporal, cand])
+    with tqdm(total=len(both), desc="distance head on candidate pairs", unit="pair", disable=not progress) as bar:
+        all_steps = evaluate_pairs(model, features, nodes, both, None, config.batch_size, bar.update)["steps"]
+    learned_mask = all_steps[nt:] < config.tau_steps
+    keep = np.r_[np.ones(nt, dtype=bool), learned_mask]
+    pairs = both[keep]
     with tqdm(total=len(pairs), desc="value heads on edges", unit="pair", disable=not progress) as bar:
-        heads = evaluate_pairs(model, features, nodes, pairs, graph_rewards, config.batch_size, bar.update)
+        heads = evaluate_pairs(
+            model, features, nodes, pairs, graph_rewards, config.batch_size, bar.update, steps=all_steps[keep]
+        )
     kind = np.where(np.arange(len(pairs)) < nt, KIND_TEMPORAL, KIND_LEARNED).astype(np.uint8)
     d = heads["steps"].copy()
     if nt:

@@ -229,13 +229,13 @@ def bench_build(model, n: int, out_dir: Path) -> tuple[float, float, dict]:
     per_pair_steps = (time.perf_counter() - t1) / len(sample)
     t1 = time.perf_counter()
     for i, j in sample:
-        evaluate_pairs(model, features, nodes, np.array([[i, j]]), REWARDS, 1)
-    per_pair_all = (time.perf_counter() - t1) / len(sample)
+        evaluate_pairs(model, features, nodes, np.array([[i, j]]), REWARDS, 1, steps=np.ones(1))
+    per_pair_values = (time.perf_counter() - t1) / len(sample)
     t2 = time.perf_counter()
     _ = model.encode(synthetic_frames(n, seed=n))
     encode_s = time.perf_counter() - t2
     edges = result.stats["learned_edges"] + result.stats["temporal_edges"]
-    baseline = encode_s + per_pair_steps * len(pairs) + (per_pair_all - per_pair_steps) * edges
+    baseline = encode_s + per_pair_steps * len(pairs) + per_pair_values * edges
     return ours, baseline, result.stats
 
 
