@@ -608,10 +608,24 @@ class Dataset:
         return pq.read_schema(self.shard_path(0)).names
 
     # -- frames
-    def read_shard(self, index: int, columns: Sequence[str] | None = None) -> pa.Table:
+    def read_shard(
+        self, index: int, columns: Sequence[str] | None = None, rows: tuple[int, int] | None = None
+    ) -> pa.Table:
+        """One frame shard (or its rows ``[start, stop)``, reading only the row groups they lie in).
+
+        Arrow's thread pool is off: on the image column it costs several times the CPU for no gain, and
+        callers parallelise over shards with processes anyway.
+        """
         path = self.shard_path(index)
+        cols = list(columns) if columns else None
         try:
-            return pq.read_table(path, columns=list(columns) if columns else None)
+            if rows is None:
+                return pq.read_table(path, columns=cols, use_threads=False)
+            start, stop = rows
+            with pq.ParquetFile(path) as f:
+                first, last = start // ROW_GROUP_ROWS, max(start, stop - 1) // ROW_GROUP_ROWS
+                table = f.read_row_groups(list(range(first, last + 1)), columns=cols, use_threads=False)
+            return table.slice(start - first * ROW_GROUP_ROWS, stop - start)
         except (pa.ArrowException, OSError) as err:
             raise DatasetError(
                 f"unreadable shard ({err})", path=path, hint="run `revind info --check`; re-convert the dataset"
@@ -627,7 +641,8 @@ class Dataset:
         """Record batches over all shards in frame order; memory bounded by ``batch_size``."""
         for i in range(self.num_shards):
             with pq.ParquetFile(self.shard_path(i)) as f:
-                yield from f.iter_batches(batch_size=batch_size, columns=list(columns) if columns else None)
+                cols = list(columns) if columns else None
+                yield from f.iter_batches(batch_size=batch_size, columns=cols, use_threads=False)
 
     def read_columns(self, columns: Sequence[str]) -> pa.Table:
         """The named columns of every frame (keep ``image`` out of this for large datasets)."""
@@ -908,7 +923,12 @@ class ColumnSetWriter:
         pq.write_table(table, sink, row_group_size=ROW_GROUP_ROWS, compression="zstd")
         atomic_write_bytes(self.staging / self.dataset.meta.shards[index], sink.getvalue().to_pybytes())
 
-    def commit(self, meta: dict[str, Any]) -> Path:
+    def discard(self) -> None:
+        """Throw away the staged shards (a ``--force`` re-run, or parameters that will not be used)."""
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def commit(self, meta: dict[str, Any], extra_files: dict[str, bytes] | None = None) -> Path:
+        """Make the set visible in one rename; ``extra_files`` (name -> bytes, e.g. model weights) go with it."""
         missing = set(range(self.dataset.num_shards)) - self.done_shards()
         if missing:
             raise DatasetError(f"shards {sorted(missing)[:5]} not written", path=self.target)
@@ -931,6 +951,10 @@ class ColumnSetWriter:
                     (tmp / shard).hardlink_to(src)
                 except OSError:
                     shutil.copy2(src, tmp / shard)
+            for name, data in (extra_files or {}).items():
+                if name == "meta.json" or name in self.dataset.meta.shards or "/" in name or name.startswith("."):
+                    raise ValueError(f"extra file name {name!r} is reserved or not a plain name")
+                atomic_write_bytes(tmp / name, data)
             atomic_write_json(tmp / "meta.json", full_meta)
-        shutil.rmtree(self.staging, ignore_errors=True)
+        self.discard()
         return self.target

@@ -162,3 +162,18 @@ def test_a_discarded_segment_leaves_no_shards(tmp_path: Path) -> None:
         w.add_segment(seg.close())
         w.add_trajectory(table, summary, digests)
     assert Dataset(tmp_path / "ds").num_frames == 700
+
+
+def test_read_shard_rows_and_extra_files(multi_shard: Dataset) -> None:
+    ds = multi_shard
+    whole = ds.read_shard(1, ["step", "image"])
+    part = ds.read_shard(1, ["step", "image"], rows=(500, 530))
+    assert part.equals(whole.slice(500, 30))
+    w = ds.column_set_writer("labels", "with_model", {})
+    off = ds.shard_offsets()
+    for i in range(ds.num_shards):
+        w.write_shard(i, pa.table({"value": np.zeros(off[i + 1] - off[i], np.float32)}))
+    w.commit({"labeler": "test"}, extra_files={"model.pt": b"weights"})
+    assert (ds.column_set_dir("labels", "with_model") / "model.pt").read_bytes() == b"weights"
+    assert not w.staging.exists()
+    ds.remove_column_set("labels", "with_model")
