@@ -66,7 +66,7 @@ class Exposure:
     @classmethod
     def random(cls, rng: np.random.Generator) -> Exposure:
         return cls(
-            gain=float(rng.uniform(0.75, 1.1)),
+            gain=float(rng.uniform(0.78, 1.12)),
             white_balance=tuple(float(x) for x in rng.normal(1.0, 0.03, 3)),  # type: ignore[arg-type]
             noise_sigma=float(rng.uniform(2.0, 5.0)),
             jpeg_quality=int(rng.integers(80, 96)),

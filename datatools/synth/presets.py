@@ -2,8 +2,8 @@
 
 - ``bench``: the fixed benchmark set every later figure uses: 4 training worlds x 500 exploration
   episodes and 2 held-out worlds x 20 traversals, 400 m worlds, 160x120 images, seed 0.
-- ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 200 episodes and one
-  held-out world x 12 traversals (60-200 m apart end to end) at 160x120.
+- ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 160 episodes and one
+  held-out world x 10 traversals (50-160 m apart end to end) at 160x120, ~14k frames.
 - ``tiny``: for tests: one 120 m training world x 8 episodes and one held-out world x 2 short
   traversals at 160x120 (seconds).
 """
@@ -58,10 +58,10 @@ PRESETS: dict[str, SynthConfig] = {
         image_size=(160, 120),
         train_worlds=1,
         heldout_worlds=1,
-        episodes_per_world=200,
-        traversals_per_world=12,
+        episodes_per_world=160,
+        traversals_per_world=10,
         world=WorldConfig(size_m=300.0),
-        traversal=TraversalConfig(distance_m=(60.0, 200.0)),
+        traversal=TraversalConfig(distance_m=(50.0, 160.0)),
     ),
     "tiny": SynthConfig(
         preset="tiny",
