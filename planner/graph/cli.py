@@ -28,6 +28,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     build.add_argument(
         "--k-min", action="append", default=[], metavar="NAME=VALUE", help="per-step cost floor of a reward"
     )
+    build.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     build.add_argument("--overwrite", action="store_true")
     build.add_argument("--json", action="store_true", help="print the summary as JSON")
     build.set_defaults(func=_graph_build)
@@ -97,6 +98,9 @@ def _graph_build(args: argparse.Namespace) -> int:
         edge_cost=args.edge_cost,
         prune=not args.no_prune,
     )
+    from planner.graph.navigate import set_torch_threads
+
+    set_torch_threads(args.threads)
     dataset = Dataset(args.dataset)
     model = load_run_dir(args.run)
     progress = sys.stderr.isatty() and not args.json

@@ -335,6 +335,16 @@ def sample_pairs(
     return pairs
 
 
+def _finite_mean(values: list[float]) -> float | None:
+    """Mean of the finite values (an episode that never moved has no fractions); None if there are none."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else None
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
     """Success rate per reward and distance bin."""
     out: dict[str, Any] = {}
@@ -351,8 +361,8 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
             "episodes": len(rows),
             "success_rate": sum(x["success"] for x in rows) / len(rows) if rows else None,
             "bins": per_bin,
-            "mean_grass_fraction": float(np.nanmean([x["grass_fraction"] for x in rows])) if rows else None,
-            "mean_sun_fraction": float(np.nanmean([x["sun_fraction"] for x in rows])) if rows else None,
+            "mean_grass_fraction": _finite_mean([x["grass_fraction"] for x in rows]),
+            "mean_sun_fraction": _finite_mean([x["sun_fraction"] for x in rows]),
         }
     return out
 
@@ -439,6 +449,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-size", default="128x96", help="camera image size WxH (the run resizes it)")
     parser.add_argument("--horizon", type=int, default=NavConfig.horizon_steps, help="H: steps between replans")
     parser.add_argument("--goal-radius", type=float, default=NavConfig.goal_radius_m)
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads (default 1: one frame at a time gains nothing from more)"
+    )
     parser.add_argument("-o", "--output", required=True, metavar="RESULTS.jsonl", help="one JSON line per episode")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(func=navigate_command)
@@ -457,6 +470,7 @@ def navigate_command(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.render_size.lower().split("x"))
     except ValueError as err:
         raise GraphError(f"expected WxH, got {args.render_size!r}", field="--render-size") from err
+    set_torch_threads(args.threads)
     graph = load_graph(args.graph)
     model = load_model_for(graph)
     world = load_world(args.world)
@@ -497,8 +511,8 @@ def navigate_command(args: argparse.Namespace) -> int:
                 for k, v in s["bins"].items()
             )
             print(
-                f"{reward:<12} success {s['success_rate']:.2f} ({bins}); grass {s['mean_grass_fraction']:.2f}, "
-                f"sun {s['mean_sun_fraction']:.2f}"
+                f"{reward:<12} success {_fmt(s['success_rate'])} ({bins}); grass {_fmt(s['mean_grass_fraction'])}, "
+                f"sun {_fmt(s['mean_sun_fraction'])}"
             )
         print(f"wrote {out}")
     return 0
@@ -524,6 +538,14 @@ def _plans_only(
             )
         print(f"wrote {out}")
     return 0
+
+
+def set_torch_threads(n: int | None) -> None:
+    if n is None:
+        return
+    import torch
+
+    torch.set_num_threads(max(1, int(n)))
 
 
 def load_world(path: str | Path) -> Any:
