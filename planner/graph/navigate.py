@@ -8,7 +8,8 @@ next 5 waypoints (x, y) in the robot frame, becomes velocity commands through :c
 before the step limit.
 
 :class:`SynthEnv` is the synthetic world's closed loop (``datatools.synth``: world rasters, camera,
-unicycle); anything with ``observe``/``step``/``true_xy``/``path_truth`` works.
+unicycle, noisy GPS and compass); anything with ``observe``/``step``/``true_xy``/``true_distance``/``path_truth``
+works.
 """
 
 from __future__ import annotations
@@ -262,50 +263,43 @@ class Navigator:
 
 
 class SynthEnv:
-    """The synthetic world's closed loop: true pose, rendered camera, unicycle with collisions, GPS."""
+    """The synthetic world's closed loop (``datatools.synth.sim.SimEnv``) as a :class:`NavEnv`.
+
+    The robot sees what a recording would hold: the camera's JPEG, GPS with the drives' noise model (NaN
+    during a dropout) and the compass heading; the true pose is used only for scoring.
+    """
 
     def __init__(
         self,
         world: Any,
         start_pose: np.ndarray,
-        image_size: tuple[int, int] = (128, 96),
-        gps_sigma_m: float = 0.0,
+        image_size: tuple[int, int] = (160, 120),
         seed: int = 0,
+        sensors: Any = None,
     ) -> None:
-        from datatools.synth.camera import Camera
-        from datatools.synth.robot import RobotConfig
+        from datatools.synth.sim import SimEnv
 
         self.world = world
-        self.camera = Camera(image_size)
-        self.robot = RobotConfig()
-        self.pose = np.asarray(start_pose, dtype=np.float64).copy()
-        self.gps_sigma_m = gps_sigma_m
-        self.rng = np.random.default_rng(seed)
-        self._k = 0
-        self._collided = False
+        self.sim = SimEnv(world, image_size, seed=seed, sensors=sensors)
+        self._last = self.sim.reset(np.asarray(start_pose, dtype=np.float64))
+
+    def _observation(self) -> Observation:
+        o = self._last
+        return Observation(o.lat, o.lon, o.heading, o.jpeg, bool(o.collision or o.outside), o.time)
 
     def observe(self) -> Observation:
-        xy = self.pose[:2] + (self.rng.normal(0, self.gps_sigma_m, 2) if self.gps_sigma_m > 0 else 0.0)
-        lat, lon = self.world.world_to_latlon(xy)
-        image = self.camera.render(self.world, self.pose)
-        return Observation(float(lat), float(lon), float(self.pose[2]), image, self._collided)
+        return self._observation()
 
     def step(self, linear: float, angular: float) -> Observation:
-        from datatools.synth.robot import unicycle_step
-
-        dt = self.robot.step_dt[self._k % len(self.robot.step_dt)]
-        self._k += 1
-        result = unicycle_step(self.world, self.pose, linear, angular, dt, self.robot)
-        self.pose = result.pose
-        self._collided = bool(result.collided or result.outside)
-        return self.observe()
+        self._last = self.sim.step(linear, angular)
+        return self._observation()
 
     def true_xy(self) -> np.ndarray:
-        return self.pose[:2].copy()
+        return np.asarray(self._last.true_pose[:2], dtype=np.float64).copy()
 
     def true_distance(self, latlon: tuple[float, float]) -> float:
         goal = self.world.latlon_to_world(np.asarray(latlon, dtype=np.float64))
-        return float(np.hypot(*(goal - self.pose[:2])))
+        return float(np.hypot(*(goal - self.true_xy())))
 
     def path_truth(self, path_xy: np.ndarray) -> dict[str, float]:
         from datatools.synth.oracle import path_stats
@@ -313,6 +307,17 @@ class SynthEnv:
         length, grass, sunny = path_stats(self.world, path_xy)
         # length-weighted sums can overshoot 1 by a rounding error
         return {"length_m": length, "grass": min(grass, 1.0), "sunny": min(sunny, 1.0)}
+
+
+def free_start(world: Any, latlon: tuple[float, float], heading: float, radius_m: float = 0.3) -> np.ndarray:
+    """A start pose at a node: its GPS position (noisy when recorded) moved to the nearest free ground."""
+    from datatools.synth.oracle import nearest_free_cell
+
+    xy = world.latlon_to_world(np.asarray(latlon, dtype=np.float64))
+    free = ~world.blocked(radius_m + 0.1)
+    cell = nearest_free_cell(world, xy, free, max_snap_m=5.0)
+    rc = np.array([cell // world.shape[1], cell % world.shape[1]])
+    return np.r_[world.cell_to_world(rc), heading]
 
 
 def sample_pairs(
@@ -446,7 +451,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="open loop: score each reward's planned route by the world's true grass/sun instead of driving it",
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--render-size", default="128x96", help="camera image size WxH (the run resizes it)")
+    parser.add_argument(
+        "--render-size", default="160x120", help="camera image size WxH, as the recorded drives (default 160x120)"
+    )
     parser.add_argument("--horizon", type=int, default=NavConfig.horizon_steps, help="H: steps between replans")
     parser.add_argument("--goal-radius", type=float, default=NavConfig.goal_radius_m)
     parser.add_argument(
@@ -494,8 +501,8 @@ def navigate_command(args: argparse.Namespace) -> int:
     for reward in rewards:
         nav = Navigator(planner, model, reward, config)
         for a, b in tqdm(pairs, desc=f"navigate ({reward})", disable=not sys.stderr.isatty()):
-            start_xy = world.latlon_to_world(np.array([graph.lat[a], graph.lon[a]]))
-            env = SynthEnv(world, np.r_[start_xy, graph.heading[a]], (w, h), seed=args.seed)
+            start = free_start(world, (float(graph.lat[a]), float(graph.lon[a])), float(graph.heading[a]))
+            env = SynthEnv(world, start, (w, h), seed=args.seed + a)
             res = nav.run(env, (float(graph.lat[b]), float(graph.lon[b])))
             row = {"start_node": a, "goal_node": b, **asdict(res)}
             results.append(row)

@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pytest
 
 from datatools.dataset import Dataset, DatasetWriter
 from planner.graph.build import GraphConfig, build_from_dataset
-from planner.graph.navigate import NavConfig, Navigator, SynthEnv
+from planner.graph.navigate import NavConfig, Navigator, SynthEnv, free_start
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from tests.planner.graph.conftest import ClosedFormRun
@@ -26,6 +27,11 @@ collect = pytest.importorskip("datatools.synth.collect", reason="the synthetic w
 camera_mod = pytest.importorskip("datatools.synth.camera", reason="the synthetic world (issue 3)")
 robot_mod = pytest.importorskip("datatools.synth.robot", reason="the synthetic world (issue 3)")
 oracle = pytest.importorskip("datatools.synth.oracle", reason="the synthetic world (issue 3)")
+pytest.importorskip("datatools.synth.sim", reason="the synthetic world's closed loop (issue 3)")
+
+EXACT = robot_mod.SensorConfig(
+    gps_sigma_m=0.0, gps_bias_walk_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0
+)
 
 
 @pytest.fixture(scope="module")
@@ -83,11 +89,13 @@ def test_synth_env_renders_moves_and_collides(world_and_graph) -> None:
     solid_xy = world.cell_to_world(np.column_stack([rs, cs]))
     target = solid_xy[np.argmin(np.hypot(*(solid_xy - start).T))]
     heading = math.atan2(target[1] - start[1], target[0] - start[0])
-    env = SynthEnv(world, np.r_[start, heading], (64, 48))
+    env = SynthEnv(world, np.r_[start, heading], (64, 48), sensors=EXACT)
     obs = env.observe()
-    assert obs.image.shape == (48, 64, 3) and obs.image.dtype == np.uint8
+    image = cv2.imdecode(np.frombuffer(obs.image, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (48, 64, 3)
     lat, lon = world.world_to_latlon(start)
     assert obs.lat == pytest.approx(lat) and obs.lon == pytest.approx(lon)
+    assert env.true_distance((float(lat), float(lon))) == pytest.approx(0.0, abs=1e-6)
     collided = False
     for _ in range(20):
         collided = env.step(1.0, 0.0).collided
@@ -106,11 +114,11 @@ def test_navigator_follows_prior_traversals_to_the_goal(world_and_graph) -> None
     for name in sorted(set(traj))[:2]:
         idx = np.flatnonzero(traj == name)
         a, b = int(idx[1]), int(idx[-2])
-        start_xy = world.latlon_to_world(np.array([g.lat[a], g.lon[a]]))
-        env = SynthEnv(world, np.r_[start_xy, g.heading[a]], (64, 48))
+        start = free_start(world, (g.lat[a], g.lon[a]), g.heading[a])
+        env = SynthEnv(world, start, (64, 48), sensors=EXACT)
         res = Navigator(planner, run, "distance", NavConfig(goal_radius_m=2.0)).run(env, (g.lat[b], g.lon[b]))
         results.append(res)
-    assert all(r.success for r in results), results
+    assert all(r.success for r in results), [(r.reason, r.final_distance_m, r.collisions, r.steps) for r in results]
     assert all(r.path_length_m > 20 for r in results)
     assert all(0.0 <= r.grass_fraction <= 1.0 and 0.0 <= r.sun_fraction <= 1.0 for r in results), results
 
