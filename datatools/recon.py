@@ -90,23 +90,39 @@ def step_times(aligning_times: np.ndarray, num_steps: int, path: Path) -> np.nda
     )
 
 
-def _read(h5: h5py.File, key: str, path: Path, length: int | None) -> np.ndarray:
-    if key not in h5:
+def _index(h5: h5py.File) -> dict[str, h5py.Dataset]:
+    """Every dataset of the file by path, found in one traversal (a lookup per key costs ~0.1 ms)."""
+    found: dict[str, h5py.Dataset] = {}
+
+    def visit(name: str, obj: Any) -> None:
+        if isinstance(obj, h5py.Dataset):
+            found[name] = obj
+
+    h5.visititems(visit)
+    return found
+
+
+def _read(index: dict[str, h5py.Dataset], key: str, path: Path, length: int, length_of: str) -> np.ndarray:
+    ds = index.get(key)
+    if ds is None:
         raise InputError("missing required key", path=path, field=key, hint="the file is not in the RECON layout")
-    data = h5[key][()]
-    if length is not None and len(data) != length:
+    rows = ds.shape[0] if ds.shape else 0
+    if rows != length:
         raise InputError(
-            f"has {len(data)} rows, {REQUIRED_KEYS[0]} has {length}",
+            f"has {rows} rows, {length_of} has {length}",
             path=path,
             field=key,
             hint="datasets of one file must have one row per step",
         )
-    return data
+    return ds[()]
 
 
-def _optional(h5: h5py.File, key: str, length: int, fill: float = np.nan, width: int | None = None) -> np.ndarray:
-    if key in h5 and len(h5[key]) == length:
-        return np.asarray(h5[key][()])
+def _optional(
+    index: dict[str, h5py.Dataset], key: str, length: int, fill: float = np.nan, width: int | None = None
+) -> np.ndarray:
+    ds = index.get(key)
+    if ds is not None and ds.shape and ds.shape[0] == length:
+        return np.asarray(ds[()])
     shape = (length,) if width is None else (length, width)
     return np.full(shape, fill)
 
@@ -133,20 +149,25 @@ def read_trajectory(
             hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
         ) from err
     with h5:
+        index = _index(h5)
         image_key = CAMERAS[options.camera]
-        if image_key not in h5:
+        if image_key not in index:
             raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
-        raw_images = h5[image_key][()]
+        raw_images = index[image_key][()]
         n = len(raw_images)
         if n == 0:
             raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
-        latlong = _read(h5, "gps/latlong", path, n)
-        fixed = _read(h5, "gps/is_fixed", path, n).astype(bool)
-        position = _read(h5, "jackal/position", path, n)
-        yaw = _read(h5, "jackal/yaw", path, n).astype(np.float64)
-        cmd_lin = _read(h5, "commands/linear_velocity", path, n)
-        cmd_ang = _read(h5, "commands/angular_velocity", path, n)
-        coll_any = _read(h5, "collision/any", path, n).astype(bool)
+
+        def required(key: str) -> np.ndarray:
+            return _read(index, key, path, n, image_key)
+
+        latlong = required("gps/latlong")
+        fixed = required("gps/is_fixed").astype(bool)
+        position = required("jackal/position")
+        yaw = required("jackal/yaw").astype(np.float64)
+        cmd_lin = required("commands/linear_velocity")
+        cmd_ang = required("commands/angular_velocity")
+        coll_any = required("collision/any").astype(bool)
         if "aligning_times" not in h5.attrs:
             raise InputError("missing root attribute", path=path, field="aligning_times")
         stamps = step_times(h5.attrs["aligning_times"], n, path)
@@ -162,15 +183,15 @@ def read_trajectory(
                     hint="images must be JPEG; pass --on-error skip to leave this file out",
                 )
             jpegs.append(b)
-        collisions = {k: _optional(h5, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
-        altitude = _optional(h5, "gps/altitude", n)
-        compass = _optional(h5, "imu/compass_bearing", n).astype(np.float64)
-        illuminance = _optional(h5, "android/illuminance", n)
-        odo_lin = _optional(h5, "jackal/linear_velocity", n)
-        odo_ang = _optional(h5, "jackal/angular_velocity", n)
-        imu_gyro = _optional(h5, "imu/angular_velocity", n, width=3)
-        imu_acc = _optional(h5, "imu/linear_acceleration", n, width=3)
-        lidar = _optional(h5, "lidar", n, width=360)
+        collisions = {k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
+        altitude = _optional(index, "gps/altitude", n)
+        compass = _optional(index, "imu/compass_bearing", n).astype(np.float64)
+        illuminance = _optional(index, "android/illuminance", n)
+        odo_lin = _optional(index, "jackal/linear_velocity", n)
+        odo_ang = _optional(index, "jackal/angular_velocity", n)
+        imu_gyro = _optional(index, "imu/angular_velocity", n, width=3)
+        imu_acc = _optional(index, "imu/linear_acceleration", n, width=3)
+        lidar = _optional(index, "lidar", n, width=360)
         rollout = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
 
     lat = np.where(fixed, latlong[:, 0], np.nan).astype(np.float64)
