@@ -3,7 +3,7 @@
 ``RUN_DIR/``::
 
     run.json        format, config, rewards and their specs, dataset fingerprint, max_training_rho, status
-    checkpoint.pt   model, target Qs, optimisers, sampler RNG state and metrics rows (resumable)
+    checkpoint.pt   model, target Qs, optimisers and metrics rows (resumable; batch k is drawn from RNG (seed, k))
     metrics.csv     per logging interval: losses and V statistics per head, terminal and collision fractions
 
 :func:`load_run` returns a :class:`TrainedRun`. Its evaluations take row-aligned ``features`` (from

@@ -19,7 +19,9 @@ import hashlib
 import io
 import json
 import os
+import queue
 import shutil
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -169,43 +171,91 @@ class IQLLearner:
 # ------------------------------------------------------------------------------------- data pipelines
 
 
-class ImageBatches:
-    """Relabelled batches with randomly cropped frames from the uint8 frame cache."""
+class _Batches:
+    """Relabelled batches; ``at(step)`` draws batch ``step`` from its own RNG ``(seed, step)``, so a batch
+    depends only on the seed and the step: prefetching, resuming and re-running give the same batches."""
 
-    def __init__(self, sampler: GoalSampler, frames: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
-        self.sampler, self.frames, self.config, self.rng = sampler, frames, config, rng
+    def __init__(
+        self, sampler: GoalSampler, source: np.ndarray, config: IQLConfig, rng: np.random.Generator | None = None
+    ) -> None:
+        self.sampler, self.source, self.config = sampler, source, config
+        self.rng = rng if rng is not None else np.random.default_rng(config.seed)
 
     def next(self) -> TorchBatch:
-        rb = self.sampler.sample(self.rng, self.config.batch_size)
+        return self.make(self.rng)
+
+    def at(self, step: int) -> TorchBatch:
+        return self.make(np.random.default_rng((self.config.seed, step)))
+
+    def make(self, rng: np.random.Generator) -> TorchBatch:
+        raise NotImplementedError
+
+
+class ImageBatches(_Batches):
+    """Randomly cropped frames from the uint8 frame cache ``(N, h, w, 3)``."""
+
+    def make(self, rng: np.random.Generator) -> TorchBatch:
+        rb = self.sampler.sample(rng, self.config.batch_size)
         pad = self.config.crop_pad
-        obs = random_crop(self.frames[rb.frame], pad, self.rng)
-        next_obs = random_crop(self.frames[rb.next_frame], pad, self.rng)
+        obs = random_crop(self.source[rb.frame], pad, rng)
+        next_obs = random_crop(self.source[rb.next_frame], pad, rng)
         return to_torch_batch(rb, obs, next_obs)
 
 
-class FeatureBatches:
-    """Relabelled batches over cached encoder features ``(crops, N, F)`` of a frozen encoder."""
+class FeatureBatches(_Batches):
+    """Cached encoder features ``(crops, N, F)`` of a frozen encoder (a random cached crop per sample)."""
 
-    def __init__(self, sampler: GoalSampler, features: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
-        self.sampler, self.features, self.config, self.rng = sampler, features, config, rng
-
-    def next(self) -> TorchBatch:
-        rb = self.sampler.sample(self.rng, self.config.batch_size)
-        crops = self.features.shape[0]
-        obs = self.features[self.rng.integers(0, crops, len(rb.frame)), rb.frame]
-        next_obs = self.features[self.rng.integers(0, crops, len(rb.frame)), rb.next_frame]
+    def make(self, rng: np.random.Generator) -> TorchBatch:
+        rb = self.sampler.sample(rng, self.config.batch_size)
+        crops = self.source.shape[0]
+        obs = self.source[rng.integers(0, crops, len(rb.frame)), rb.frame]
+        next_obs = self.source[rng.integers(0, crops, len(rb.frame)), rb.next_frame]
         return to_torch_batch(rb, obs, next_obs)
 
 
-class VectorBatches:
-    """Relabelled batches over low-dimensional observations ``(N, D)`` (known-answer tests, baselines)."""
+class VectorBatches(_Batches):
+    """Low-dimensional observations ``(N, D)`` (known-answer tests, baselines)."""
 
-    def __init__(self, sampler: GoalSampler, obs: np.ndarray, config: IQLConfig, rng: np.random.Generator) -> None:
-        self.sampler, self.obs, self.config, self.rng = sampler, obs, config, rng
+    def make(self, rng: np.random.Generator) -> TorchBatch:
+        rb = self.sampler.sample(rng, self.config.batch_size)
+        return to_torch_batch(rb, self.source[rb.frame], self.source[rb.next_frame])
 
-    def next(self) -> TorchBatch:
-        rb = self.sampler.sample(self.rng, self.config.batch_size)
-        return to_torch_batch(rb, self.obs[rb.frame], self.obs[rb.next_frame])
+
+class Prefetcher:
+    """Makes the batches of ``steps`` in a background thread, ``depth`` ahead of the learner, so a step
+    never waits for sampling and cropping (numpy releases the GIL in the big copies)."""
+
+    def __init__(self, make: Callable[[int], TorchBatch], steps: range, depth: int = 3) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+
+        def work() -> None:
+            for step in steps:
+                if self._stop.is_set():
+                    return
+                try:
+                    item: Any = make(step)
+                except BaseException as err:  # noqa: BLE001 - handed to the consumer
+                    item = err
+                while not self._stop.is_set():
+                    try:
+                        self._queue.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+
+        self._thread = threading.Thread(target=work, name="iql-prefetch", daemon=True)
+        self._thread.start()
+
+    def get(self) -> TorchBatch:
+        item = self._queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 # --------------------------------------------------------------------------------------------- metrics
@@ -247,7 +297,7 @@ class MetricsLog:
 
 def run_updates(
     learner: IQLLearner,
-    batches: Callable[[], TorchBatch],
+    batch_at: Callable[[int], TorchBatch],
     start_step: int,
     end_step: int,
     *,
@@ -255,31 +305,39 @@ def run_updates(
     metrics: MetricsLog | None = None,
     on_checkpoint: Callable[[int], None] | None = None,
     progress: bool = False,
+    prefetch: bool = True,
     desc: str = "training",
 ) -> Iterator[int]:
-    """Run updates ``start_step + 1 .. end_step``; yields each finished step (the caller may stop early)."""
+    """Run updates ``start_step + 1 .. end_step`` on ``batch_at(step)``; yields each finished step."""
     cfg = learner.config
+    steps = range(start_step + 1, end_step + 1)
+    fetch = Prefetcher(batch_at, steps) if prefetch else None
     bar = tqdm(total=end_step, initial=start_step, desc=desc, unit="step", disable=not progress)
     t_last, s_last = time.perf_counter(), start_step
-    for step in range(start_step + 1, end_step + 1):
-        info = learner.update(batches(), features_given=features_given)
-        if metrics is not None:
-            metrics.add(info)
-        bar.update(1)
-        if step % cfg.log_every == 0 or step == end_step:
-            now = time.perf_counter()
-            rate = (step - s_last) / max(now - t_last, 1e-9)
-            t_last, s_last = now, step
+    try:
+        for step in steps:
+            batch = fetch.get() if fetch is not None else batch_at(step)
+            info = learner.update(batch, features_given=features_given)
             if metrics is not None:
-                metrics.flush_row(step, {"steps_per_s": rate})
-                metrics.write()
-            postfix = {"steps/s": f"{rate:.1f}"}
-            postfix.update({k.split("/")[0] + ":q": f"{v:.3g}" for k, v in info.items() if k.endswith("/q_loss")})
-            bar.set_postfix(postfix, refresh=False)
-        if on_checkpoint is not None and (step % cfg.checkpoint_every == 0 or step == end_step):
-            on_checkpoint(step)
-        yield step
-    bar.close()
+                metrics.add(info)
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == end_step:
+                now = time.perf_counter()
+                rate = (step - s_last) / max(now - t_last, 1e-9)
+                t_last, s_last = now, step
+                if metrics is not None:
+                    metrics.flush_row(step, {"steps_per_s": rate})
+                    metrics.write()
+                postfix = {"steps/s": f"{rate:.1f}"}
+                postfix.update({k.split("/")[0] + ":q": f"{v:.3g}" for k, v in info.items() if k.endswith("/q_loss")})
+                bar.set_postfix(postfix, refresh=False)
+            if on_checkpoint is not None and (step % cfg.checkpoint_every == 0 or step == end_step):
+                on_checkpoint(step)
+            yield step
+    finally:
+        if fetch is not None:
+            fetch.close()
+        bar.close()
 
 
 # ------------------------------------------------------------------------------------ whole runs
@@ -410,7 +468,6 @@ def train(
         config = _check_encoder_compatible(config, source.config)
 
     torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
     data = TrajectoryData.from_dataset(dataset, config.goal_source)
     sampler = GoalSampler(data, reward_values, config)
     model = build_model(config, sampler.head_names)
@@ -418,9 +475,9 @@ def train(
     if source is not None:
         model.encoder.load_state_dict(source.model.encoder.state_dict())
         feats = crop_features(source, frames, config.feature_crops, config.seed, cache_dir(dataset), progress)
-        batches: Any = FeatureBatches(sampler, feats, config, rng)
+        batches: _Batches = FeatureBatches(sampler, feats, config)
     else:
-        batches = ImageBatches(sampler, frames, config, rng)
+        batches = ImageBatches(sampler, frames, config)
     learner = IQLLearner(model, config, train_encoder=source is None)
 
     start = 0
@@ -428,7 +485,6 @@ def train(
     if resume and (run_dir / CHECKPOINT_FILE).is_file():
         state = load_checkpoint(run_dir)
         learner.load_state_dict(state["learner"])
-        rng.bit_generator.state = json.loads(state["rng"])
         start = int(state["step"])
         metrics_rows = [r for r in json.loads(state["metrics"]) if r["step"] <= start]
     else:
@@ -464,7 +520,6 @@ def train(
             {
                 "step": step,
                 "learner": learner.state_dict(),
-                "rng": json.dumps(rng.bit_generator.state),
                 "metrics": json.dumps(metrics.rows),
             },
         )
@@ -475,7 +530,7 @@ def train(
     end = config.steps if stop_after is None else min(config.steps, start + stop_after)
     for _ in run_updates(
         learner,
-        batches.next,
+        batches.at,
         start,
         end,
         features_given=source is not None,

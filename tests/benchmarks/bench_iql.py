@@ -28,7 +28,14 @@ from planner.iql.frames_cache import cache_dir, frames_for  # noqa: E402
 from planner.iql.networks import build_model  # noqa: E402
 from planner.iql.run import load_run  # noqa: E402
 from planner.iql.sampler import GoalSampler, TrajectoryData  # noqa: E402
-from planner.iql.train import ImageBatches, IQLLearner, crop_features, read_rewards, train  # noqa: E402
+from planner.iql.train import (  # noqa: E402
+    ImageBatches,
+    IQLLearner,
+    Prefetcher,
+    crop_features,
+    read_rewards,
+    train,
+)
 
 
 def toy_dataset(root: Path, frames: int) -> tuple[Dataset, list[str]]:
@@ -41,13 +48,20 @@ def toy_dataset(root: Path, frames: int) -> tuple[Dataset, list[str]]:
     return ds, names
 
 
-def steps_per_s(learner: IQLLearner, next_batch, steps: int, warmup: int) -> float:
-    for _ in range(warmup):
-        learner.update(next_batch())
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        learner.update(next_batch())
-    return steps / (time.perf_counter() - t0)
+def steps_per_s(learner: IQLLearner, batch_at, steps: int, warmup: int, prefetch: bool) -> float:
+    """Update rate over ``steps`` after ``warmup``, with batches from ``batch_at(step)`` (prefetched as in
+    training, or made inline)."""
+    fetch = Prefetcher(batch_at, range(warmup + steps)) if prefetch else None
+    get = fetch.get if fetch is not None else None
+    try:
+        for k in range(warmup + steps):
+            if k == warmup:
+                t0 = time.perf_counter()
+            learner.update(get() if get else batch_at(k))
+        return steps / (time.perf_counter() - t0)
+    finally:
+        if fetch is not None:
+            fetch.close()
 
 
 def setup(ds: Dataset, rewards: list[str], cfg: IQLConfig) -> tuple[IQLLearner, ImageBatches]:
@@ -62,16 +76,23 @@ def setup(ds: Dataset, rewards: list[str], cfg: IQLConfig) -> tuple[IQLLearner, 
 def bench_preset(ds: Dataset, rewards: list[str], cfg: IQLConfig, steps: int) -> dict[str, float]:
     warm = max(2, steps // 10)
     learner3, batches3 = setup(ds, rewards[:3], cfg)
-    pipeline3 = steps_per_s(learner3, batches3.next, steps, warm)
-    fixed = batches3.next()
-    compute3 = steps_per_s(learner3, lambda: fixed, steps, warm)
+    pipeline3 = steps_per_s(learner3, batches3.at, steps, warm, prefetch=True)
+    inline3 = steps_per_s(learner3, batches3.at, steps, warm, prefetch=False)
+    fixed = batches3.at(0)
+    compute3 = steps_per_s(learner3, lambda k: fixed, steps, warm, prefetch=False)
     learner1, batches1 = setup(ds, rewards[:1], cfg)
-    pipeline1 = steps_per_s(learner1, batches1.next, steps, warm)
+    pipeline1 = steps_per_s(learner1, batches1.at, steps, warm, prefetch=True)
     t0 = time.perf_counter()
-    for _ in range(steps):
-        batches3.next()
+    for k in range(steps):
+        batches3.at(k)
     batch_s = (time.perf_counter() - t0) / steps
-    return {"pipeline3": pipeline3, "compute3": compute3, "pipeline1": pipeline1, "batch_ms": 1000 * batch_s}
+    return {
+        "pipeline3": pipeline3,
+        "inline3": inline3,
+        "compute3": compute3,
+        "pipeline1": pipeline1,
+        "batch_ms": 1000 * batch_s,
+    }
 
 
 def main() -> int:
@@ -105,7 +126,8 @@ def main() -> int:
         print(
             f"[{name}] 3 rewards + distance: {r['pipeline3']:.2f} steps/s fed by the data pipeline, "
             f"{r['compute3']:.2f} steps/s from in-memory tensors: ratio {r['pipeline3'] / r['compute3']:.3f} "
-            f"(floor 0.9); batch assembly {r['batch_ms']:.1f} ms"
+            f"(floor 0.9); made inline instead of prefetched {r['inline3']:.2f} steps/s "
+            f"(ratio {r['inline3'] / r['compute3']:.3f}); batch assembly {r['batch_ms']:.1f} ms"
         )
         print(
             f"[{name}] 1 reward + distance: {r['pipeline1']:.2f} steps/s; 3 rewards cost "
