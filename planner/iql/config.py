@@ -133,7 +133,8 @@ def cpu_preset() -> IQLConfig:
     Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02, 3000 steps and goals 10..25 steps
     ahead, so that steps x polyak = 60 ≥ 25 (values propagate over the whole goal horizon). Measured on
     the shared 2-core machine (load ~9): ~5 steps/s with one torch thread, ~0.5 with two (thread
-    contention), hence batch 64 and 3000 steps rather than 128 x 6000 (3.3 steps/s: 30 min).
+    contention), hence batch 64 and 3000 steps rather than 128 x 6000 (3.3 steps/s: 30 min), and one
+    torch thread (the batch-prefetch thread takes the other core); ``--threads 2`` overrides it.
     """
     return IQLConfig(
         encoder_channels=(8, 16, 16),
@@ -143,6 +144,7 @@ def cpu_preset() -> IQLConfig:
         polyak=0.02,
         goal_max_steps=25,
         steps=3000,
+        threads=1,
         log_every=100,
         checkpoint_every=1000,
         preset="cpu",
