@@ -9,7 +9,7 @@ half a step of advantage, so the actor would copy only the luckiest samples).
 Value propagation: the Polyak target moves a fraction ``polyak`` per step, so a value needs roughly
 ``1 / polyak`` steps to pass one Bellman backup into the target and ``steps * polyak`` ≳ the goal horizon
 for values to reach the farthest goals. ``paper``: 0.005 x its 1M default steps = 5000 ≫ 50.
-``cpu``: 0.02 x 3000 = 60 ≥ 25 (its goal horizon).
+``cpu``: 0.02 x 6000 = 120 ≥ 25 (its goal horizon).
 """
 
 from __future__ import annotations
@@ -130,11 +130,12 @@ def paper_preset() -> IQLConfig:
 def cpu_preset() -> IQLConfig:
     """Sized for a 2-core CPU: three rewards plus the distance head in about ten minutes.
 
-    Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02, 3000 steps and goals 10..25 steps
-    ahead, so that steps x polyak = 60 ≥ 25 (values propagate over the whole goal horizon). Measured on
-    the shared 2-core machine (load ~9): ~5 steps/s with one torch thread, ~0.5 with two (thread
-    contention), hence batch 64 and 3000 steps rather than 128 x 6000 (3.3 steps/s: 30 min), and one
-    torch thread (the batch-prefetch thread takes the other core); ``--threads 2`` overrides it.
+    Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02, 6000 steps and goals 10..25 steps
+    ahead, so that steps x polyak = 120 ≥ 25 (values propagate over the whole goal horizon). One torch
+    thread: with two, torch spins on a loaded 2-core machine (0.5 vs 3.3 steps/s at load ~9). Measured:
+    13.4 steps/s on a quiet machine (3 rewards + distance: ~7.5 min for 6000 steps). 6000 rather than 3000
+    steps: on the demo world the grass head's within-ρ-bin Spearman against the oracle rose from 0.10 to
+    0.47 (partial Spearman given ρ 0.06 -> 0.49), see issue 6's note.
     """
     return IQLConfig(
         encoder_channels=(8, 16, 16),
@@ -143,7 +144,7 @@ def cpu_preset() -> IQLConfig:
         batch_size=64,
         polyak=0.02,
         goal_max_steps=25,
-        steps=3000,
+        steps=6000,
         threads=1,
         log_every=100,
         checkpoint_every=1000,
