@@ -76,6 +76,25 @@ class Drive:
     def __len__(self) -> int:
         return len(self.poses)
 
+    def advance(
+        self, world: World, pose: np.ndarray, v: float, w: float, rng: np.random.Generator, robot: RobotConfig
+    ) -> tuple[np.ndarray, bool]:
+        """Apply (v, w) for a random step length and record it; returns the new pose and whether the drive ends."""
+        dt = float(rng.choice(robot.step_dt))
+        res = unicycle_step(world, pose, v, w, dt, robot)
+        self.linear.append(v)
+        self.angular.append(w)
+        self.dts.append(dt)
+        self.add(res.pose, res.collided, res.outside)
+        return res.pose, bool(res.collided or res.outside)
+
+    def finish(self, rng: np.random.Generator, robot: RobotConfig) -> Drive:
+        """Close the drive: the last frame has no command after it (zero), with a step length drawn as usual."""
+        self.linear.append(0.0)
+        self.angular.append(0.0)
+        self.dts.append(float(rng.choice(robot.step_dt)))
+        return self
+
 
 def sample_start(world: World, rng: np.random.Generator, cfg: ExplorationConfig, radius: float) -> np.ndarray:
     dist = world.obstacle_distance()
@@ -179,19 +198,10 @@ def explore(
             if rng.random() < cfg.sharp_turn_prob:
                 w = float(rng.choice([-1.0, 1.0]) * rng.uniform(1.0, robot.max_angular))
         w = float(np.clip(w, -robot.max_angular, robot.max_angular))
-        dt = float(rng.choice(robot.step_dt))
-        res = unicycle_step(world, pose, v, w, dt, robot)
-        drive.linear.append(v)
-        drive.angular.append(w)
-        drive.dts.append(dt)
-        pose = res.pose
-        drive.add(pose, res.collided, res.outside)
-        if res.collided or res.outside:
+        pose, ended = drive.advance(world, pose, v, w, rng, robot)
+        if ended:
             break
-    drive.linear.append(0.0)
-    drive.angular.append(0.0)
-    drive.dts.append(float(rng.choice(robot.step_dt)))
-    return drive
+    return drive.finish(rng, robot)
 
 
 class RoutePlanner:
@@ -287,16 +297,7 @@ def traverse(
         v = speed * max(0.3, math.cos(alpha)) if abs(alpha) < 1.2 else 0.15
         w = 2.0 * speed * math.sin(alpha) / cfg.lookahead_m + rng.normal(0, 0.05)
         w = float(np.clip(w, -robot.max_angular, robot.max_angular))
-        dt = float(rng.choice(robot.step_dt))
-        res = unicycle_step(world, pose, v, w, dt, robot)
-        drive.linear.append(v)
-        drive.angular.append(w)
-        drive.dts.append(dt)
-        pose = res.pose
-        drive.add(pose, res.collided, res.outside)
-        if res.collided or res.outside:
+        pose, ended = drive.advance(world, pose, v, w, rng, robot)
+        if ended:
             break
-    drive.linear.append(0.0)
-    drive.angular.append(0.0)
-    drive.dts.append(float(rng.choice(robot.step_dt)))
-    return drive
+    return drive.finish(rng, robot)
