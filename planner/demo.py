@@ -214,14 +214,17 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
     from planner.graph.navigate import planned_route_truth
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
+    from planner.viz import graph_synth_source, true_node_positions
 
     graph = load_graph(graph_dir)
     planner = Planner(graph, load_model_for(graph))
+    synth = graph_synth_source(graph)
+    node_xy = true_node_positions(graph, synth) if synth is not None else None
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
     rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
     pairs = connected_pairs(graph, rewards, settings.pairs, rng, settings.bins)
-    return planned_route_truth(planner, world, pairs, rewards)
+    return planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
 
 
 def connected_pairs(

@@ -110,14 +110,23 @@ class NodeSet:
 def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> NodeSet:
     """Nodes every ``spacing_m`` of travel along each traversal of ``frames`` (sorted by traj_id, step).
 
-    ``frames`` needs traj_id, step, timestamp, lat, lon, east, north, heading. Frames without a GPS fix
-    cannot be nodes. A recording gap over ``gap_s`` starts a new chain (no temporal edge across it).
+    ``frames`` needs traj_id, step, timestamp, lat, lon, east, north, heading, and optionally the
+    odometry x, y. Travel is measured on odometry where both frames have it: summed over frames, GPS
+    noise (~1 m per fix) would add more than a metre of false travel per step and put nodes every
+    frame or two. Frames without a GPS fix cannot be nodes. A recording gap over ``gap_s`` starts a
+    new chain (no temporal edge across it).
     """
     traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
     cols = {
         c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
         for c in ("timestamp", "lat", "lon", "east", "north", "heading")
     }
+    for c in ("x", "y"):
+        cols[c] = (
+            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+            if c in frames.column_names
+            else np.full(len(traj), np.nan)
+        )
     step = frames.column("step").to_numpy(zero_copy_only=False)
     n = len(traj)
     if n == 0:
@@ -131,6 +140,8 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
     temporal_frames: list[tuple[int, int]] = []
     for a, b in zip(starts, ends, strict=True):
         e, nn, t = cols["east"][a:b], cols["north"][a:b], cols["timestamp"][a:b]
+        ox, oy = cols["x"][a:b], cols["y"][a:b]
+        has_odom = np.isfinite(ox) & np.isfinite(oy)
         valid = np.isfinite(e) & np.isfinite(nn) & np.isfinite(cols["lat"][a:b]) & np.isfinite(cols["lon"][a:b])
         gap_after = np.r_[np.diff(t) > config.gap_s, False]
         last: int | None = None  # local index of the previous node of this chain
@@ -139,7 +150,10 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
         for k in range(b - a):
             if valid[k]:
                 if prev_valid is not None:
-                    travelled += float(np.hypot(e[k] - e[prev_valid], nn[k] - nn[prev_valid]))
+                    if has_odom[k] and has_odom[prev_valid]:
+                        travelled += float(np.hypot(ox[k] - ox[prev_valid], oy[k] - oy[prev_valid]))
+                    else:
+                        travelled += float(np.hypot(e[k] - e[prev_valid], nn[k] - nn[prev_valid]))
                 if last is None or travelled >= config.spacing_m:
                     node = len(picked)
                     picked.append(a + k)
@@ -445,7 +459,7 @@ def build_from_dataset(
         )
     if dataset.origin is None:
         raise GraphError("the dataset has no GPS origin", path=dataset.path, field="origin")
-    frames = dataset.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading"])
+    frames = dataset.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading", "x", "y"])
     nodes = select_nodes(frames, config)
     floors, per_frame = reward_floors(dataset, rewards, k_min or {})
     recorded = {r: recorded_temporal_costs(nodes, v) for r, v in per_frame.items()} if len(nodes.temporal) else {}

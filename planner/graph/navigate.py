@@ -373,9 +373,18 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def planned_route_truth(
-    planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str]
+    planner: Planner,
+    world: Any,
+    pairs: list[tuple[int, int]],
+    rewards: list[str],
+    node_xy: np.ndarray | None = None,
 ) -> list[dict[str, Any]]:
-    """Open loop: the true grass and sun fractions of each reward's planned route (its waypoint polyline)."""
+    """Open loop: the true grass and sun fractions of each reward's planned route.
+
+    A route is measured along the polyline through the true world positions of its nodes' frames when
+    ``node_xy`` (N, 2) has them (the ground truth of a synthetic world), else along its GPS waypoints,
+    which carry the fixes' noise and bias (metres: enough to move a route off a 3 m footpath).
+    """
     from datatools.synth.oracle import path_stats
 
     g = planner.graph
@@ -389,7 +398,9 @@ def planned_route_truth(
             except QueryError as err:
                 rows.append({**row, "planned": False, "error": err.one_line()})
                 continue
-            xy = world.latlon_to_world(np.array([[w.lat, w.lon] for w in plan.waypoints]))
+            xy = node_xy[np.asarray(plan.node_path)] if node_xy is not None else None
+            if xy is None or not np.isfinite(xy).all():
+                xy = world.latlon_to_world(np.array([[w.lat, w.lon] for w in plan.waypoints]))
             length, grass, sunny = path_stats(world, xy)
             rows.append(
                 {
@@ -529,8 +540,11 @@ def _plans_only(
     planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str], out: Path, as_json: bool
 ) -> int:
     from datatools.atomic import atomic_write_bytes
+    from planner.viz import graph_synth_source, true_node_positions
 
-    rows = planned_route_truth(planner, world, pairs, rewards)
+    synth = graph_synth_source(planner.graph)
+    node_xy = true_node_positions(planner.graph, synth) if synth is not None else None
+    rows = planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
     atomic_write_bytes(out, ("\n".join(json.dumps(r) for r in rows) + "\n").encode())
     summary = compare_routes(rows)
     if as_json:

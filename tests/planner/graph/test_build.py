@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 from scipy.spatial.distance import cdist
 
@@ -31,7 +32,7 @@ from tests.planner.graph.conftest import (
 
 
 def _frames(ds):
-    return ds.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading"])
+    return ds.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading", "x", "y"])
 
 
 def test_nodes_every_spacing_metres_and_temporal_edges_stop_at_gaps(tmp_path: Path) -> None:
@@ -53,6 +54,20 @@ def test_nodes_every_spacing_metres_and_temporal_edges_stop_at_gaps(tmp_path: Pa
     for (i, j), (f, g) in zip(nodes.temporal.tolist(), nodes.temporal_frames, strict=True):
         assert j == i + 1 and (f, g) == (nodes.row[i], nodes.row[j])
     assert np.all(np.isfinite(pos))
+
+
+def test_spacing_is_measured_on_odometry_not_on_noisy_gps(tmp_path: Path) -> None:
+    en = polyline([(0, 0), (60, 0)])
+    noisy = en + np.random.default_rng(0).normal(0, 0.8, en.shape)  # GPS white noise like the synthetic world's
+    t = trajectory_table("t", noisy)
+    for name, values in (("x", en[:, 0]), ("y", en[:, 1])):  # odometry stays true
+        t = t.set_column(t.schema.get_field_index(name), name, pa.array(values))
+    frames = _frames(write_dataset(tmp_path / "d", [t], grass_reward=False))
+    nodes = select_nodes(frames, GraphConfig(spacing_m=3.0))
+    assert len(nodes) == pytest.approx(60 / 3.0 + 1, abs=1)
+    # summed over fixes, the noise alone travels ~1.4 m per 0.3 m step: about four times too many nodes
+    gps_only = select_nodes(frames.drop(["x", "y"]), GraphConfig(spacing_m=3.0))
+    assert len(gps_only) > 2.5 * len(nodes)
 
 
 def test_frames_without_fix_are_never_nodes_and_nan_heading_falls_back_to_travel(tmp_path: Path) -> None:
