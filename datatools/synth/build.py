@@ -103,7 +103,7 @@ def _record_drive(task: tuple[str, str, int]) -> dict | None:
         drive: Drive = explore(world, rng, cfg.exploration, cfg.robot)
         time0 = spec["time0"] + 60.0 * k
     else:
-        drive = traverse(world, rng, _PLANNERS[world_id], cfg.robot)
+        drive = traverse(world, rng, _PLANNERS[world_id], cfg.robot, index=k)
         time0 = spec["time0"] + 43200.0 + 1200.0 * k
     if len(drive) < 2:
         return None
@@ -229,7 +229,7 @@ def run_synth(
         raise OutputExistsError("output exists", path=out_dir, hint="choose a new OUT_DIR or pass --overwrite")
     if workers < 1:
         raise SynthInputError(f"--workers {workers} must be >= 1", field="--workers")
-    if cfg.episodes_per_world < 0 or cfg.traversals_per_world < 0:
+    if min(cfg.episodes_per_world, cfg.traversals_per_world, cfg.heldout_episodes_per_world) < 0:
         raise SynthInputError("episode and traversal counts must be >= 0", field="--episodes")
     t_start = time.perf_counter()
     show = progress if progress is not None else os.isatty(2)
@@ -260,6 +260,7 @@ def run_synth(
                 tasks += [(s["world_id"], "exploration", k) for k in range(cfg.episodes_per_world)]
             else:
                 tasks += [(s["world_id"], "traversal", k) for k in range(cfg.traversals_per_world)]
+                tasks += [(s["world_id"], "exploration", k) for k in range(cfg.heldout_episodes_per_world)]
         results: list[dict] = []
         t_drive = time.perf_counter()
         bar = tqdm(total=len(tasks), desc="drives", disable=not show)

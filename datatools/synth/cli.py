@@ -27,6 +27,12 @@ def add_synth_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="master seed (default 0)")
     p.add_argument("--episodes", type=int, default=None, help="exploration episodes per training world")
     p.add_argument("--traversals", type=int, default=None, help="traversals per held-out world")
+    p.add_argument(
+        "--heldout-episodes",
+        type=int,
+        default=None,
+        help="exploration episodes per held-out world too (frames for evaluating values near obstacles)",
+    )
     p.add_argument("--image-size", default=None, metavar="WxH", help="camera image size (default 640x480)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named configuration")
     p.add_argument("--preview", action="store_true", help="also write overhead maps and a contact sheet")
@@ -44,6 +50,8 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
         overrides["episodes_per_world"] = args.episodes
     if args.traversals is not None:
         overrides["traversals_per_world"] = args.traversals
+    if args.heldout_episodes is not None:
+        overrides["heldout_episodes_per_world"] = args.heldout_episodes
     if args.image_size is not None:
         overrides["image_size"] = parse_image_size(args.image_size)
     if args.preset:

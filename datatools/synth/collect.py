@@ -7,7 +7,10 @@ drives blind. An episode ends on a collision, on leaving the map, or after 50-80
 
 Traversals (:func:`traverse`): a route between two places planned on a 1 m grid with a per-traversal
 terrain preference (roads, mixed, or lawns and open lots), followed by pure pursuit. These are the
-prior drives from which a topological graph of a held-out world is built.
+prior drives from which a topological graph of a held-out world is built. The two places are random
+points, or (``TraversalConfig.places`` > 0) a few fixed places of the world driven between in turn,
+every ordered pair once per preference: the repeated trips between the same spots by different ways
+that give a graph real alternatives to choose from.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
+from datatools.synth.errors import SynthInputError
 from datatools.synth.oracle import grid_graph
 from datatools.synth.robot import RobotConfig, is_blocked, ray_ranges, unicycle_step, wrap_angle
 from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
@@ -41,18 +45,34 @@ class ExplorationConfig:
 
 
 @dataclass(frozen=True)
+class RoutePreference:
+    """How a traversal's driver picks a route: per-metre costs by terrain (plus any in shade)."""
+
+    name: str
+    grass: float
+    pavement: float
+    parking: float
+    prob: float = 1.0  # chance of this preference for a traversal between random points
+    shade: float = 0.0  # extra per-metre cost where the ground is in shade
+
+
+@dataclass(frozen=True)
 class TraversalConfig:
     distance_m: tuple[float, float] = (60.0, 320.0)  # straight-line distance between its ends
     speed: float = 1.05
     lookahead_m: float = 1.4
     clearance_m: float = 0.45  # extra margin beyond the robot radius when planning
     grid_m: float = 1.0
-    # per-metre cost of grass, pavement, parking under each driver preference, and its probability
-    preferences: tuple[tuple[str, float, float, float, float], ...] = (
-        ("roads", 3.0, 1.0, 1.1, 0.45),
-        ("mixed", 1.2, 1.0, 1.0, 0.30),
-        ("lawns", 1.0, 1.4, 1.05, 0.25),
+    preferences: tuple[RoutePreference, ...] = (
+        RoutePreference("roads", 3.0, 1.0, 1.1, prob=0.45),
+        RoutePreference("mixed", 1.2, 1.0, 1.0, prob=0.30),
+        RoutePreference("lawns", 1.0, 1.4, 1.05, prob=0.25),
     )
+    places: int = 0
+    """0: each traversal joins two random points (its preference drawn with the probabilities above).
+    N > 0: N fixed places per world, all pairwise ``distance_m`` apart; traversal k drives ordered pair
+    ``k // len(preferences)`` (cycling) under preference ``k % len(preferences)``."""
+    place_clearance_m: float = 2.0  # places keep this far from obstacles (room to start and stop)
 
 
 @dataclass
@@ -208,7 +228,7 @@ class RoutePlanner:
     """Coarse (1 m) grid routes for the scripted traversals; graphs cached per preference."""
 
     def __init__(self, world: World, cfg: TraversalConfig, robot: RobotConfig) -> None:
-        self.world, self.cfg = world, cfg
+        self.world, self.cfg, self.robot = world, cfg, robot
         k = max(1, int(round(cfg.grid_m / world.m_per_cell)))
         self.k = k
         blocked = world.blocked(robot.radius_m + cfg.clearance_m)
@@ -217,16 +237,22 @@ class RoutePlanner:
         self.blocked = blocked[:n, :n].reshape(n // k, k, n // k, k).any(axis=(1, 3))
         terr = world.terrain[:n, :n].reshape(n // k, k, n // k, k)
         self.fractions = {cls: (terr == cls).mean(axis=(1, 3)) for cls in (GRASS, PAVEMENT, PARKING)}
+        self.shade_fraction = (~world.sunny[:n, :n]).reshape(n // k, k, n // k, k).mean(axis=(1, 3))
         self._graphs: dict[str, object] = {}
+        self.places: np.ndarray = np.zeros(0, np.int64)  # coarse cell indices of the fixed places
+        self.place_pairs: list[tuple[int, int]] = []
+        if cfg.places > 0:
+            self.places = self._choose_places(np.random.default_rng(np.random.SeedSequence([world.seed, 0x91ACE])))
+            self.place_pairs = [(i, j) for i in range(len(self.places)) for j in range(len(self.places)) if i != j]
 
-    def graph(self, pref: tuple[str, float, float, float, float]):
-        name, c_grass, c_pave, c_park, _p = pref
-        if name not in self._graphs:
-            cost = (
-                c_grass * self.fractions[GRASS] + c_pave * self.fractions[PAVEMENT] + c_park * self.fractions[PARKING]
-            )
-            self._graphs[name] = grid_graph(cost, ~self.blocked, self.k * self.world.m_per_cell)
-        return self._graphs[name]
+    def graph(self, pref: RoutePreference):
+        if pref.name not in self._graphs:
+            f = self.fractions
+            cost = pref.grass * f[GRASS] + pref.pavement * f[PAVEMENT] + pref.parking * f[PARKING]
+            if pref.shade:
+                cost = cost + pref.shade * self.shade_fraction
+            self._graphs[pref.name] = grid_graph(cost, ~self.blocked, self.k * self.world.m_per_cell)
+        return self._graphs[pref.name]
 
     def cell_xy(self, idx: np.ndarray) -> np.ndarray:
         n = self.n_coarse
@@ -237,9 +263,59 @@ class RoutePlanner:
         free = np.flatnonzero(~self.blocked)
         return int(free[rng.integers(len(free))])
 
+    def _choose_places(self, rng: np.random.Generator, tries: int = 400) -> np.ndarray:
+        """``cfg.places`` free cells, every two ``distance_m`` apart and joined by routes both ways."""
+        cfg = self.cfg
+        n = self.n_coarse
+        clear = self.world.obstacle_distance()
+        k = self.k
+        # obstacle distance at each coarse cell's centre
+        rows = (np.arange(n) * k + k // 2)[:, None]
+        cols = (np.arange(n) * k + k // 2)[None, :]
+        roomy = (clear[rows, cols] >= self.robot.radius_m + cfg.place_clearance_m).ravel() & ~self.blocked.ravel()
+        cand = np.flatnonzero(roomy)
+        if len(cand) < cfg.places:
+            raise SynthInputError(
+                f"world {self.world.world_id}: too few open cells for {cfg.places} places",
+                field="traversal.places",
+                hint="ask for fewer places or a larger world",
+            )
+        reach = self.graph(cfg.preferences[0])
+        for _ in range(tries):
+            pick = cand[rng.choice(len(cand), cfg.places, replace=False)]
+            xy = self.cell_xy(pick)
+            d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+            off = ~np.eye(len(pick), dtype=bool)
+            if not ((d[off] >= cfg.distance_m[0]) & (d[off] <= cfg.distance_m[1])).all():
+                continue
+            dist = dijkstra(reach, directed=True, indices=pick)[:, pick]
+            if np.isfinite(dist).all():
+                return pick
+        raise SynthInputError(
+            f"world {self.world.world_id}: found no {cfg.places} mutually reachable places "
+            f"{cfg.distance_m[0]:.0f}-{cfg.distance_m[1]:.0f} m apart in {tries} tries",
+            field="traversal.places",
+            hint="ask for fewer places or widen traversal.distance_m",
+        )
+
+    def _chain(self, pred: np.ndarray, a: int, b: int) -> np.ndarray:
+        chain = [b]
+        while chain[-1] != a:
+            chain.append(int(pred[chain[-1]]))
+        return self.cell_xy(np.array(chain[::-1]))
+
+    def place_route(self, k: int) -> tuple[np.ndarray, str]:
+        """Traversal ``k`` of the fixed places: its ordered pair and preference (see ``TraversalConfig.places``)."""
+        prefs = self.cfg.preferences
+        i, j = self.place_pairs[(k // len(prefs)) % len(self.place_pairs)]
+        pref = prefs[k % len(prefs)]
+        a, b = int(self.places[i]), int(self.places[j])
+        _, pred = dijkstra(self.graph(pref), directed=True, indices=a, return_predecessors=True)
+        return self._chain(pred, a, b), pref.name
+
     def route(self, rng: np.random.Generator) -> tuple[np.ndarray, str] | None:
         cfg = self.cfg
-        probs = np.array([p[4] for p in cfg.preferences])
+        probs = np.array([p.prob for p in cfg.preferences])
         pref = cfg.preferences[int(rng.choice(len(probs), p=probs / probs.sum()))]
         graph = self.graph(pref)
         for _ in range(20):
@@ -254,10 +330,7 @@ class RoutePlanner:
             if len(ok) == 0:
                 continue
             b = int(ok[rng.integers(len(ok))])
-            chain = [b]
-            while chain[-1] != a:
-                chain.append(int(pred[chain[-1]]))
-            return self.cell_xy(np.array(chain[::-1])), pref[0]
+            return self._chain(pred, a, b), pref.name
         return None
 
 
@@ -267,10 +340,15 @@ def traverse(
     planner: RoutePlanner,
     robot: RobotConfig,
     max_steps: int = 2500,
+    index: int | None = None,
 ) -> Drive:
-    """Drive a planned route with pure pursuit; ends at the goal, on a collision, or at ``max_steps``."""
+    """Drive a planned route with pure pursuit; ends at the goal, on a collision, or at ``max_steps``.
+
+    ``index``: the traversal's number, which picks its places and preference when the planner has
+    fixed places (otherwise both come from ``rng``).
+    """
     cfg = planner.cfg
-    found = planner.route(rng)
+    found = planner.place_route(index) if planner.place_pairs and index is not None else planner.route(rng)
     drive = Drive("traversal")
     if found is None:
         return drive

@@ -1,9 +1,14 @@
 """What one ``revind synth`` run makes: :class:`SynthConfig` and the named presets.
 
 - ``bench``: the fixed benchmark set every later figure uses: 4 training worlds x 500 exploration
-  episodes and 2 held-out worlds x 20 traversals, 400 m worlds, 160x120 images, seed 0.
+  episodes and 2 held-out worlds x 20 traversals (+ 50 exploration episodes each, on which values are
+  evaluated near obstacles), 400 m worlds, 160x120 images, seed 0.
 - ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 160 episodes and one
-  held-out world x 10 traversals (50-160 m apart end to end) at 160x120, ~14k frames.
+  held-out world with 3 places 50-160 m apart, each ordered pair driven three ways (the shortest way,
+  by the lawns, by the sunny side: 18 traversals), at 160x120, ~19k frames. Its worlds have avenue
+  trees on both sides of every road, twice the default groves and a sun 18-25 degrees high, so that
+  shade is common enough to choose against (with the default layout ~90% of the open ground is sunlit;
+  here ~40% of lawns and pavement are in shade, parking lots stay mostly sunny).
 - ``tiny``: for tests: one 120 m training world x 8 episodes and one held-out world x 2 short
   traversals at 160x120 (seconds).
 """
@@ -13,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from datatools.synth.camera import CameraConfig
-from datatools.synth.collect import ExplorationConfig, TraversalConfig
+from datatools.synth.collect import ExplorationConfig, RoutePreference, TraversalConfig
 from datatools.synth.errors import SynthInputError
 from datatools.synth.robot import RobotConfig, SensorConfig
 from datatools.synth.world import DEFAULT_GPS_ORIGIN, WorldConfig
@@ -35,6 +40,10 @@ class SynthConfig:
     heldout_worlds: int = 1
     episodes_per_world: int = 50
     traversals_per_world: int = 5
+    heldout_episodes_per_world: int = 0
+    """Exploration episodes in each held-out world too: frames that start beside obstacles, so that an
+    evaluation of values there has pairs whose true route detours round something (the traversals,
+    planned with clearance on open ground, give almost none)."""
     gps_origin: tuple[float, float] = DEFAULT_GPS_ORIGIN
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -52,6 +61,7 @@ PRESETS: dict[str, SynthConfig] = {
         heldout_worlds=2,
         episodes_per_world=500,
         traversals_per_world=20,
+        heldout_episodes_per_world=50,
     ),
     "demo": SynthConfig(
         preset="demo",
@@ -59,9 +69,24 @@ PRESETS: dict[str, SynthConfig] = {
         train_worlds=1,
         heldout_worlds=1,
         episodes_per_world=160,
-        traversals_per_world=10,
-        world=WorldConfig(size_m=300.0),
-        traversal=TraversalConfig(distance_m=(50.0, 160.0)),
+        traversals_per_world=18,
+        world=WorldConfig(
+            size_m=300.0,
+            street_tree_prob=1.0,
+            street_tree_both_sides_prob=1.0,
+            street_tree_spacing_m=(5.0, 8.0),
+            sun_elevation_deg=(18.0, 25.0),
+            groves_per_ha=3.0,
+        ),
+        traversal=TraversalConfig(
+            distance_m=(50.0, 160.0),
+            places=3,
+            preferences=(
+                RoutePreference("direct", 1.0, 1.0, 1.0),
+                RoutePreference("lawns", 1.0, 2.0, 2.0),
+                RoutePreference("sunny", 1.2, 1.0, 1.0, shade=2.0),
+            ),
+        ),
     ),
     "tiny": SynthConfig(
         preset="tiny",

@@ -65,6 +65,9 @@ class WorldConfig:
     tree_height_m: tuple[float, float] = (4.0, 10.0)
     crown_radius_m: tuple[float, float] = (1.6, 3.4)
     building_height_m: tuple[float, float] = (4.0, 14.0)
+    street_tree_prob: float = 0.5  # chance a road gets a row of street trees
+    street_tree_both_sides_prob: float = 0.0  # chance such a road has them on both sides (an avenue)
+    street_tree_spacing_m: tuple[float, float] = (9.0, 16.0)
     shrubs_per_ha: float = 70.0
     hedges_per_ha: float = 6.0
     sun_elevation_deg: tuple[float, float] = (30.0, 60.0)
@@ -421,17 +424,19 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         for _ in range(int(rng.integers(*cfg.trees_per_grove))):
             trees.append((c + rng.normal(0, spread, 2), 1.5))
     for pts, width in roads:
-        if rng.random() < 0.5:
+        if rng.random() < 1.0 - cfg.street_tree_prob:
             continue
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         arc = np.concatenate([[0], np.cumsum(seg)])
-        s = rng.uniform(0, 10)
-        side = rng.choice([-1.0, 1.0])
-        while s < arc[-1]:
-            i = min(int(np.searchsorted(arc, s)), len(pts) - 2)
-            d = (pts[i + 1] - pts[i]) / max(seg[i], 1e-9)
-            trees.append((pts[i] + side * np.array([-d[1], d[0]]) * (width / 2 + 2.5), 1.0))
-            s += rng.uniform(9, 16)
+        start, first = rng.uniform(0, 10), rng.choice([-1.0, 1.0])
+        both = cfg.street_tree_both_sides_prob > 0 and rng.random() < cfg.street_tree_both_sides_prob
+        for side in (first, -first) if both else (first,):
+            s = start if side == first else rng.uniform(0, 10)
+            while s < arc[-1]:
+                i = min(int(np.searchsorted(arc, s)), len(pts) - 2)
+                d = (pts[i + 1] - pts[i]) / max(seg[i], 1e-9)
+                trees.append((pts[i] + side * np.array([-d[1], d[0]]) * (width / 2 + 2.5), 1.0))
+                s += rng.uniform(*cfg.street_tree_spacing_m)
     placed_xy: list[np.ndarray] = []
     for xy, min_clear in trees:
         rc = (int(xy[1] / m), int(xy[0] / m))

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datatools.synth.collect import ExplorationConfig, RoutePlanner, TraversalConfig, explore, traverse
+from datatools.synth.collect import (
+    ExplorationConfig,
+    RoutePlanner,
+    RoutePreference,
+    TraversalConfig,
+    explore,
+    traverse,
+)
+from datatools.synth.oracle import path_stats
 from datatools.synth.robot import RobotConfig
 from datatools.synth.world import GRASS, PARKING, World
 
@@ -86,3 +94,34 @@ def test_traversals_cross_lawns_and_lots_not_only_roads(world: World) -> None:
     ends = [np.linalg.norm(np.asarray(d.poses)[-1, :2] - np.asarray(d.poses)[0, :2]) for d in drives]
     assert min(ends) > 20
     assert np.mean([d.collision[-1] for d in drives]) < 0.2
+
+
+def test_fixed_places_drive_every_ordered_pair_under_every_preference(world: World) -> None:
+    prefs = (
+        RoutePreference("direct", 1.0, 1.0, 1.0),
+        RoutePreference("lawns", 1.0, 2.0, 2.0),
+        RoutePreference("sunny", 1.2, 1.0, 1.0, shade=2.0),
+    )
+    cfg = TraversalConfig(distance_m=(40.0, 120.0), places=3, preferences=prefs)
+    planner = RoutePlanner(world, cfg, ROBOT)
+    places = planner.cell_xy(planner.places)
+    d = np.linalg.norm(places[:, None] - places[None], axis=-1)[~np.eye(3, dtype=bool)]
+    assert ((d >= 40.0) & (d <= 120.0)).all()
+    assert RoutePlanner(world, cfg, ROBOT).places.tolist() == planner.places.tolist()  # fixed by the world
+    seen, stats = set(), {p.name: [] for p in prefs}
+    for k in range(6 * len(prefs)):
+        route, name = planner.place_route(k)
+        i, j = planner.place_pairs[k // len(prefs)]
+        assert np.allclose(route[0], places[i]) and np.allclose(route[-1], places[j])
+        seen.add((i, j, name))
+        length, grass, sunny = path_stats(world, route)
+        stats[name].append((length, grass, sunny))
+    assert len(seen) == 6 * len(prefs)
+    mean = {name: np.mean(v, axis=0) for name, v in stats.items()}
+    assert mean["direct"][0] <= min(mean["lawns"][0], mean["sunny"][0]) + 1e-6  # the shortest way
+    assert mean["lawns"][1] > mean["direct"][1] + 0.05
+    assert mean["sunny"][2] > mean["direct"][2]
+    drive = traverse(world, np.random.default_rng(0), planner, ROBOT, index=1)
+    assert drive.info["preference"] == "lawns"
+    start, end = np.asarray(drive.poses)[[0, -1], :2]
+    assert np.linalg.norm(start - places[0]) < 1.0 and np.linalg.norm(end - places[1]) < 1.5

@@ -236,3 +236,19 @@ def test_cli_runs_and_prints_json(tmp_path: Path, capsys: pytest.CaptureFixture[
     with h5py.File(next((out / "hdf5").glob("*.hdf5")), "r") as h:
         im = cv2.imdecode(np.frombuffer(bytes(h["images/rgb_left"][0]), np.uint8), cv2.IMREAD_COLOR)
     assert im.shape == (48, 64, 3)
+
+
+def test_heldout_episodes_explore_the_heldout_world_beside_its_traversals(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    argv = ["synth", str(out), "--preset", "tiny", "--episodes", "1", "--traversals", "1", "--heldout-episodes", "3"]
+    args = _parser().parse_args([*argv, "--image-size", "64x48", "--json"])
+    assert args.func(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["exploration_episodes"] == 4 and summary["traversals"] == 1
+    manifest = json.loads((out / "synth.json").read_text())
+    heldout = next(w for w in manifest["worlds"] if w["split"] == "heldout")
+    kinds = [f["kind"] for f in heldout["files"]]
+    assert kinds.count("exploration") == 3 and kinds.count("traversal") == 1
+    assert len({f["traj_id"] for w in manifest["worlds"] for f in w["files"]}) == 5

@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from datatools.synth.camera import Camera, Exposure
 from datatools.synth.texture import DETAIL_AMPLITUDE, SHADE_V_MAX, SUN_V_MIN
-from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
+from datatools.synth.world import GRASS, PARKING, PAVEMENT, World, WorldConfig
 
 
 @pytest.fixture(scope="module")
@@ -140,3 +140,20 @@ def test_gps_round_trip(world: World) -> None:
     assert np.allclose(ll[0], world.gps_origin)
     assert np.allclose(world.latlon_to_world(ll), xy, atol=1e-6)
     assert np.array_equal(world.world_to_cell(world.cell_to_world(np.array([[3, 7]]))), [[3, 7]])
+
+
+def test_avenues_and_a_low_sun_shade_the_roads() -> None:
+    from dataclasses import replace
+
+    from datatools.synth.presets import PRESETS
+
+    base = WorldConfig(size_m=200.0)
+    shady = replace(PRESETS["demo"].world, size_m=200.0)
+    fractions = {}
+    for name, cfg in (("base", base), ("shady", shady)):
+        w = World.generate(7, config=cfg)
+        free = ~w.blocked(0.3)
+        fractions[name] = {c: float(w.sunny[free & (w.terrain == c)].mean()) for c in (GRASS, PAVEMENT, PARKING)}
+    assert fractions["base"][PAVEMENT] > 0.75  # the default office park is mostly sunlit
+    assert fractions["shady"][PAVEMENT] < fractions["base"][PAVEMENT] - 0.15
+    assert fractions["shady"][PARKING] > fractions["shady"][PAVEMENT] + 0.15  # open lots stay the sunny way
