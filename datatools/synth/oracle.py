@@ -124,12 +124,20 @@ def nearest_free_cell(world: World, xy: np.ndarray, free: np.ndarray, max_snap_m
 
 
 def cost_to_go(
-    world: World, goal_xy: np.ndarray, terrain_reward: Mapping[str, float], radius_m: float = DEFAULT_RADIUS_M
+    world: World,
+    goal_xy: np.ndarray,
+    terrain_reward: Mapping[str, float],
+    radius_m: float = DEFAULT_RADIUS_M,
+    limit: float = np.inf,
 ) -> np.ndarray:
-    """Optimal cost (negated reward sum) from every cell to ``goal_xy``; ``inf`` where blocked/unreachable."""
+    """Optimal cost (negated reward sum) from every cell to ``goal_xy``; ``inf`` where blocked/unreachable.
+
+    ``limit``: stop the search at this cost (cells beyond it are ``inf``): a few milliseconds instead of
+    the whole map when only nearby starts matter.
+    """
     graph, _cost, free = oracle_graph(world, terrain_reward, radius_m)
     goal = nearest_free_cell(world, goal_xy, free)
-    dist = dijkstra(graph, directed=True, indices=goal)
+    dist = dijkstra(graph, directed=True, indices=goal, limit=limit)
     return dist.reshape(world.shape)
 
 

@@ -89,6 +89,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--starts-per-goal", type=int, default=60)
     e.add_argument("--min-rho", type=float, default=1.0)
     e.add_argument("--max-rho", type=float, default=None, help="default: the run's 99th percentile training rho")
+    e.add_argument(
+        "--detour-pairs", type=int, default=300, help="size of the set of pairs whose true path detours (>= 1.3x)"
+    )
+    e.add_argument("--detour-goals", type=int, default=4000, help="at most this many goals searched for them")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_eval_values)
@@ -147,6 +151,8 @@ def _eval_values(args: argparse.Namespace) -> int:
         starts_per_goal=args.starts_per_goal,
         min_rho=args.min_rho,
         max_rho=args.max_rho,
+        detour_pairs=args.detour_pairs,
+        detour_goals=args.detour_goals,
         seed=args.seed,
         progress=not args.json and sys.stderr.isatty(),
     )

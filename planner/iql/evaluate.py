@@ -9,7 +9,9 @@ Per reward, against the oracle's optimal cost-to-go on the true raster (``datato
 
 * Spearman of −V and of ρ alone (the straight-line baseline) with the oracle cost;
 * partial Spearman of −V controlling for ρ (ranks, then the partial correlation);
-* both Spearmans on "detour" pairs, whose oracle distance path is ≥ 1.3x the straight line;
+* both Spearmans on "detour" pairs, whose oracle distance path is ≥ 1.3x the straight line: those
+  among the random pairs, and a set of its own (within ``max_rho`` such pairs are rare — ~1% even
+  among exploration frames beside obstacles — so goals are searched until enough are found);
 * within ρ bins, the rank correlation of −V with the oracle cost (does it rank the costlier routes
   higher at equal distance?), averaged over bins weighted by their pair counts.
 """
@@ -28,6 +30,7 @@ from scipy.stats import spearmanr
 from tqdm import tqdm
 
 from datatools.dataset import Dataset
+from datatools.synth.errors import SynthInputError
 from planner.geometry import relative_goal
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
@@ -122,20 +125,87 @@ def sample_pairs(
         goal += [g] * len(pick)
         if len(set(goal)) >= goals:
             break
-    s, gl = np.asarray(start), np.asarray(goal)
+    return _make_pairs(gt, start, goal)
+
+
+def _make_pairs(gt: Mapping[str, np.ndarray], start: list[int], goal: list[int]) -> Pairs:
+    s, gl = np.asarray(start, dtype=np.int64), np.asarray(goal, dtype=np.int64)
+    xy = np.stack([gt["x"], gt["y"]], 1)
     vec = relative_goal(gt["x"][s], gt["y"][s], gt["yaw"][s], gt["x"][gl], gt["y"][gl])
     return Pairs(s, gl, np.asarray(gt["world_id"])[gl], xy[s], xy[gl], vec, vec[:, 2].astype(np.float64))
 
 
+def _worlds(synth_dir: Path) -> dict[str, Path]:
+    manifest = json.loads((synth_dir / "synth.json").read_text())
+    return {w["world_id"]: synth_dir / w["world_file"] for w in manifest["worlds"]}
+
+
+def _search_limit(max_rho: float) -> float:
+    """A cost (in steps) beyond any pair's optimal path: per-step costs are <= 1, paths < 3x rho."""
+    return 3.0 * max_rho / _nominal_step() + 10.0
+
+
+def sample_detour_pairs(
+    synth_dir: Path,
+    gt: Mapping[str, np.ndarray],
+    wanted: int,
+    min_rho: float,
+    max_rho: float,
+    max_goals: int = 4000,
+    per_goal: int = 10,
+    seed: int = 1,
+    progress: bool = False,
+) -> tuple[Pairs, int]:
+    """Pairs whose oracle distance path is >= DETOUR_RATIO x the straight line (and the goals searched)."""
+    from datatools.synth.oracle import cost_to_go
+    from datatools.synth.world import World
+
+    rng = np.random.default_rng(seed)
+    xy = np.stack([gt["x"], gt["y"]], 1)
+    files = _worlds(synth_dir)
+    worlds: dict[str, Any] = {}
+    start: list[int] = []
+    goal: list[int] = []
+    searched = 0
+    bar = tqdm(total=wanted, desc="detour pairs", disable=not progress)
+    for g in rng.permutation(len(xy))[:max_goals]:
+        if len(start) >= wanted:
+            break
+        d = np.hypot(*(xy - xy[g]).T)
+        near = np.nonzero((d >= min_rho) & (d <= max_rho) & (gt["world_id"] == gt["world_id"][g]))[0]
+        if len(near) == 0:
+            continue
+        wid = str(gt["world_id"][g])
+        world = worlds.setdefault(wid, World.load(files[wid]))
+        searched += 1
+        try:
+            field = cost_to_go(world, xy[g], ORACLE_REWARDS["distance"], limit=_search_limit(max_rho))
+        except SynthInputError:  # a goal frame in collision, off the free space
+            continue
+        rc = world.world_to_cell(xy[near])
+        path_m = field[rc[:, 0], rc[:, 1]] * _nominal_step()
+        ok = near[np.isfinite(path_m) & (path_m >= DETOUR_RATIO * d[near])]
+        if len(ok):
+            pick = rng.choice(ok, size=min(per_goal, len(ok), wanted - len(start)), replace=False)
+            start += pick.tolist()
+            goal += [int(g)] * len(pick)
+            bar.update(len(pick))
+    bar.close()
+    return _make_pairs(gt, start, goal), searched
+
+
 def oracle_costs(
-    synth_dir: Path, pairs: Pairs, terrain_reward: Mapping[str, float], progress: bool = False
+    synth_dir: Path,
+    pairs: Pairs,
+    terrain_reward: Mapping[str, float],
+    progress: bool = False,
+    limit: float = np.inf,
 ) -> np.ndarray:
     """Optimal cost from each pair's start to its goal on the true raster (one Dijkstra per goal)."""
     from datatools.synth.oracle import cost_to_go
     from datatools.synth.world import World
 
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    files = {w["world_id"]: synth_dir / w["world_file"] for w in manifest["worlds"]}
+    files = _worlds(synth_dir)
     out = np.full(len(pairs.start), np.inf)
     worlds: dict[str, Any] = {}
     goals = np.unique(pairs.goal)
@@ -143,7 +213,7 @@ def oracle_costs(
         sel = np.nonzero(pairs.goal == g)[0]
         wid = str(pairs.world[sel[0]])
         world = worlds.setdefault(wid, World.load(files[wid]))
-        field = cost_to_go(world, pairs.goal_xy[sel[0]], terrain_reward)
+        field = cost_to_go(world, pairs.goal_xy[sel[0]], terrain_reward, limit=limit)
         rc = world.world_to_cell(pairs.start_xy[sel])
         inside = (rc[:, 0] >= 0) & (rc[:, 0] < field.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < field.shape[1])
         vals = np.full(len(sel), np.inf)
@@ -162,6 +232,8 @@ def evaluate_values(
     starts_per_goal: int = 60,
     min_rho: float = 1.0,
     max_rho: float | None = None,
+    detour_pairs: int = 300,
+    detour_goals: int = 4000,
     seed: int = 0,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -182,38 +254,61 @@ def evaluate_values(
             )
     gt = ground_truth_for(dataset, synth_dir)
     max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
+    limit = _search_limit(max_rho)
     pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    detour_set, searched = sample_detour_pairs(
+        synth_dir, gt, detour_pairs, min_rho, max_rho, max_goals=detour_goals, seed=seed + 1, progress=progress
+    )
     frames = frames_for(dataset, run.image_size, progress=progress)
-    feats = run.encode(np.asarray(frames[np.unique(pairs.start)]))
-    row_of = {int(r): i for i, r in enumerate(np.unique(pairs.start))}
-    f = feats[[row_of[int(r)] for r in pairs.start]]
-    distance_cost = oracle_costs(synth_dir, pairs, ORACLE_REWARDS["distance"], progress)
-    path_m = distance_cost * _nominal_step()
+    rows = np.unique(np.concatenate([pairs.start, detour_set.start]))
+    feats = run.encode(np.asarray(frames[rows]))
+    row_of = {int(r): i for i, r in enumerate(rows)}
     report: dict[str, Any] = {
         "pairs": int(len(pairs.start)),
         "goals": int(len(np.unique(pairs.goal))),
         "rho_range_m": [min_rho, max_rho],
+        "detour_set": {"pairs": int(len(detour_set.start)), "goals_searched": searched, "ratio": DETOUR_RATIO},
         "heads": {},
     }
+    sets = {"random": pairs, "detour": detour_set}
+    scored: dict[str, dict[str, np.ndarray]] = {}
+    for name, ps in sets.items():
+        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit)
+        scored[name] = {"distance": dist, "path_m": dist * _nominal_step()}
     for head, oracle in rewards.items():
-        cost = (
-            distance_cost if oracle == "distance" else oracle_costs(synth_dir, pairs, ORACLE_REWARDS[oracle], progress)
-        )
-        ok = np.isfinite(cost) & np.isfinite(path_m)
-        neg_v = -run.value(f, pairs.goal_vec, head)
-        rho = pairs.rho
-        detour = ok & (path_m >= DETOUR_RATIO * rho)
-        report["heads"][head] = {
-            "oracle": oracle,
-            "pairs": int(ok.sum()),
-            "spearman_neg_v": spearman(neg_v[ok], cost[ok]),
-            "spearman_rho": spearman(rho[ok], cost[ok]),
-            "partial_spearman_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
-            "detour_pairs": int(detour.sum()),
-            "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
-            "detour_spearman_rho": spearman(rho[detour], cost[detour]),
-            "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
-        }
+        out: dict[str, Any] = {"oracle": oracle}
+        for name, ps in sets.items():
+            cost = scored[name]["distance"] if oracle == "distance" else None
+            if cost is None:
+                cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit)
+            path_m = scored[name]["path_m"]
+            ok = np.isfinite(cost) & np.isfinite(path_m)
+            f = feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0]
+            neg_v = -run.value(f, ps.goal_vec, head) if len(ps.start) else np.zeros(0)
+            rho = ps.rho
+            if name == "random":
+                detour = ok & (path_m >= DETOUR_RATIO * rho)
+                out.update(
+                    {
+                        "pairs": int(ok.sum()),
+                        "spearman_neg_v": spearman(neg_v[ok], cost[ok]),
+                        "spearman_rho": spearman(rho[ok], cost[ok]),
+                        "partial_spearman_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
+                        "detour_pairs": int(detour.sum()),
+                        "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
+                        "detour_spearman_rho": spearman(rho[detour], cost[detour]),
+                        "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
+                    }
+                )
+            else:
+                out.update(
+                    {
+                        "detour_set_pairs": int(ok.sum()),
+                        "detour_set_spearman_neg_v": spearman(neg_v[ok], cost[ok]),
+                        "detour_set_spearman_rho": spearman(rho[ok], cost[ok]),
+                    }
+                )
+        report["heads"][head] = out
     report["distance_head_is"] = DISTANCE_HEAD
     return report
 
@@ -240,4 +335,15 @@ def format_report(report: dict[str, Any]) -> str:
             f"{h['detour_spearman_rho']:10.3f} {h['within_rho_bins_spearman']:10.3f}   "
             f"(detour pairs {h['detour_pairs']})"
         )
+    d = report.get("detour_set")
+    if d:
+        lines.append(
+            f"detour set: {d['pairs']} pairs whose oracle path is >= {d['ratio']}x the straight line "
+            f"(from {d['goals_searched']} goals searched)"
+        )
+        lines.append(f"{'head':<10} {'oracle':<8} {'-V':>6} {'rho':>6}")
+        for head, h in report["heads"].items():
+            lines.append(
+                f"{head:<10} {h['oracle']:<8} {h['detour_set_spearman_neg_v']:6.3f} {h['detour_set_spearman_rho']:6.3f}"
+            )
     return "\n".join(lines)

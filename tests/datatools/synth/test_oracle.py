@@ -136,3 +136,15 @@ def test_distance_and_grass_routes_differ_on_heldout_worlds() -> None:
                 diffs.append(g[2] - d[2])
     assert len(diffs) >= 10
     assert np.mean(np.asarray(diffs) >= 0.3) >= 0.7, diffs
+
+
+def test_a_limited_search_agrees_with_the_full_one_up_to_its_limit(world: World) -> None:
+    goal = np.array([world.size_m / 2, world.size_m / 2])
+    free = ~world.blocked(oracle.DEFAULT_RADIUS_M)
+    goal = np.asarray(world.cell_to_world(np.unravel_index(oracle.nearest_free_cell(world, goal, free), free.shape)))
+    full = oracle.cost_to_go(world, goal, oracle.GRASS_REWARD)
+    near = oracle.cost_to_go(world, goal, oracle.GRASS_REWARD, limit=10.0)
+    inside = full <= 10.0
+    assert inside.sum() > 100 and np.isfinite(full).sum() > 5 * inside.sum()
+    np.testing.assert_array_equal(near[inside], full[inside])
+    assert np.isinf(near[~inside]).all()

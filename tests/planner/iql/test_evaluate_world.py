@@ -87,6 +87,7 @@ def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
         starts_per_goal=20,
         min_rho=1.0,
         max_rho=8.0,
+        detour_pairs=60,
     )
     assert report["pairs"] >= 200 and set(report["heads"]) == {"grass", "distance"}
     dist = report["heads"]["distance"]
@@ -96,4 +97,8 @@ def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
     for h in report["heads"].values():
         for key in ("spearman_neg_v", "partial_spearman_given_rho", "within_rho_bins_spearman"):
             assert np.isfinite(h[key]) and -1 <= h[key] <= 1
+    # The detour set: as many pairs as asked for, all of them across the wall (x = 20 m).
+    assert report["detour_set"]["pairs"] == 60 and dist["detour_set_pairs"] == 60
+    assert dist["detour_set_spearman_rho"] < dist["spearman_rho"]
+    assert "detour set: 60 pairs" in format_report(report)
     assert "distance" in format_report(report)
