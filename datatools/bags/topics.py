@@ -114,9 +114,7 @@ def choose_topics(
             continue
         if name is not None:
             if name not in topics:
-                raise TopicError(
-                    f"no topic {name!r}; the bag has: {describe_topics(topics)}", path=path, field=flag
-                )
+                raise TopicError(f"no topic {name!r}; the bag has: {describe_topics(topics)}", path=path, field=flag)
             if topics[name].msgtype not in wanted:
                 raise TopicError(
                     f"{name} is {topics[name].msgtype}, not a known {role} type ({_short(wanted)})",

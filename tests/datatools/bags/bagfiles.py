@@ -132,28 +132,69 @@ def make_drive(
         header = {"stamp": stamp, "frame_id": "camera"}
         if image == "jpeg":
             data = jpegs[i % len(jpegs)] if jpegs else sample_jpeg(i, image_size, noise=jpeg_noise)
-            out.append(Msg(image_topic, "sensor_msgs/msg/CompressedImage", stamp + image_latency_ns,
-                           {"header": header, "format": "jpeg", "data": data}))
+            out.append(
+                Msg(
+                    image_topic,
+                    "sensor_msgs/msg/CompressedImage",
+                    stamp + image_latency_ns,
+                    {"header": header, "format": "jpeg", "data": data},
+                )
+            )
         elif image == "png":
             img = cv2.imdecode(np.frombuffer(sample_jpeg(i, image_size), np.uint8), cv2.IMREAD_COLOR)
             ok, buf = cv2.imencode(".png", img)
-            out.append(Msg(image_topic, "sensor_msgs/msg/CompressedImage", stamp + image_latency_ns,
-                           {"header": header, "format": "png", "data": buf.tobytes()}))
+            out.append(
+                Msg(
+                    image_topic,
+                    "sensor_msgs/msg/CompressedImage",
+                    stamp + image_latency_ns,
+                    {"header": header, "format": "png", "data": buf.tobytes()},
+                )
+            )
         else:
-            out.append(Msg(image_topic, "sensor_msgs/msg/Image", stamp + image_latency_ns,
-                           {"header": header, **raw_image_fields(i, image_size, image)}))
+            out.append(
+                Msg(
+                    image_topic,
+                    "sensor_msgs/msg/Image",
+                    stamp + image_latency_ns,
+                    {"header": header, **raw_image_fields(i, image_size, image)},
+                )
+            )
     for t, stamp in stream(odom_hz):
         if inside(t, odom_gaps):
             continue
         k = at(t)
-        out.append(Msg(ODOM_TOPIC, "nav_msgs/msg/Odometry", stamp + 2_000_000, {
-            "header": {"stamp": stamp, "frame_id": "odom"},
-            "x": xs[k], "y": ys[k], "yaw": yaws[k], "v": v[k], "w": w[k]}))
+        out.append(
+            Msg(
+                ODOM_TOPIC,
+                "nav_msgs/msg/Odometry",
+                stamp + 2_000_000,
+                {
+                    "header": {"stamp": stamp, "frame_id": "odom"},
+                    "x": xs[k],
+                    "y": ys[k],
+                    "yaw": yaws[k],
+                    "v": v[k],
+                    "w": w[k],
+                },
+            )
+        )
     for t, stamp in stream(gps_hz):
         k = at(t)
-        out.append(Msg(GPS_TOPIC, "sensor_msgs/msg/NavSatFix", stamp + 5_000_000, {
-            "header": {"stamp": stamp, "frame_id": "gps"},
-            "status": -1 if inside(t, gps_no_fix) else 0, "lat": lat[k], "lon": lon[k], "alt": 100.0 + t}))
+        out.append(
+            Msg(
+                GPS_TOPIC,
+                "sensor_msgs/msg/NavSatFix",
+                stamp + 5_000_000,
+                {
+                    "header": {"stamp": stamp, "frame_id": "gps"},
+                    "status": -1 if inside(t, gps_no_fix) else 0,
+                    "lat": lat[k],
+                    "lon": lon[k],
+                    "alt": 100.0 + t,
+                },
+            )
+        )
     for t, stamp in stream(cmd_hz):
         k = at(t)
         if cmd_stamped:  # stamped 40 ms after it was logged (the commanding computer's clock is ahead)
@@ -162,8 +203,14 @@ def make_drive(
         else:
             out.append(Msg(CMD_TOPIC, "geometry_msgs/msg/Twist", stamp, {"v": v[k], "w": w[k]}))
     for t, stamp in stream(imu_hz):
-        out.append(Msg(IMU_TOPIC, "sensor_msgs/msg/Imu", stamp + 1_000_000, {
-            "header": {"stamp": stamp, "frame_id": "imu"}, "gyro": (0.0, 0.0, w[at(t)]), "acc": (0.1, 0.0, 9.81)}))
+        out.append(
+            Msg(
+                IMU_TOPIC,
+                "sensor_msgs/msg/Imu",
+                stamp + 1_000_000,
+                {"header": {"stamp": stamp, "frame_id": "imu"}, "gyro": (0.0, 0.0, w[at(t)]), "acc": (0.1, 0.0, 9.81)},
+            )
+        )
     return Drive(out).sorted()
 
 
@@ -172,7 +219,10 @@ def raw_image_fields(i: int, size: tuple[int, int], encoding: str) -> dict[str, 
     w, h = size
     bgr = cv2.imdecode(np.frombuffer(sample_jpeg(i, size), np.uint8), cv2.IMREAD_COLOR)
     conv = {
-        "bgr8": None, "rgb8": cv2.COLOR_BGR2RGB, "bgra8": cv2.COLOR_BGR2BGRA, "rgba8": cv2.COLOR_BGR2RGBA,
+        "bgr8": None,
+        "rgb8": cv2.COLOR_BGR2RGB,
+        "bgra8": cv2.COLOR_BGR2BGRA,
+        "rgba8": cv2.COLOR_BGR2RGBA,
         "mono8": cv2.COLOR_BGR2GRAY,
     }[encoding]
     img = bgr if conv is None else cv2.cvtColor(bgr, conv)
@@ -201,21 +251,38 @@ def _build(ts: Any, m: Msg, ros1: bool) -> Any:
     if m.msgtype == "sensor_msgs/msg/CompressedImage":
         return T[m.msgtype](header=header(f["header"]), format=f["format"], data=np.frombuffer(f["data"], np.uint8))
     if m.msgtype == "sensor_msgs/msg/Image":
-        return T[m.msgtype](header=header(f["header"]), height=f["height"], width=f["width"], encoding=f["encoding"],
-                            is_bigendian=0, step=f["step"], data=np.frombuffer(f["data"], np.uint8))
+        return T[m.msgtype](
+            header=header(f["header"]),
+            height=f["height"],
+            width=f["width"],
+            encoding=f["encoding"],
+            is_bigendian=0,
+            step=f["step"],
+            data=np.frombuffer(f["data"], np.uint8),
+        )
     if m.msgtype == "nav_msgs/msg/Odometry":
         q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(f["yaw"] / 2), w=math.cos(f["yaw"] / 2))
         point = T["geometry_msgs/msg/Point"](x=f["x"], y=f["y"], z=0.0)
         pose = T["geometry_msgs/msg/Pose"](position=point, orientation=q)
         twist = T["geometry_msgs/msg/Twist"](linear=V3(x=f["v"], y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=f["w"]))
         cov = np.zeros(36)
-        return T[m.msgtype](header=header(f["header"]), child_frame_id="base_link",
-                            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
-                            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov))
+        return T[m.msgtype](
+            header=header(f["header"]),
+            child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov),
+        )
     if m.msgtype == "sensor_msgs/msg/NavSatFix":
         status = T["sensor_msgs/msg/NavSatStatus"](status=f["status"], service=1)
-        return T[m.msgtype](header=header(f["header"]), status=status, latitude=f["lat"], longitude=f["lon"],
-                            altitude=f["alt"], position_covariance=np.zeros(9), position_covariance_type=0)
+        return T[m.msgtype](
+            header=header(f["header"]),
+            status=status,
+            latitude=f["lat"],
+            longitude=f["lon"],
+            altitude=f["alt"],
+            position_covariance=np.zeros(9),
+            position_covariance_type=0,
+        )
     if m.msgtype == "geometry_msgs/msg/Twist":
         return T[m.msgtype](linear=V3(x=f["v"], y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=f["w"]))
     if m.msgtype == "geometry_msgs/msg/TwistStamped":
@@ -223,11 +290,15 @@ def _build(ts: Any, m: Msg, ros1: bool) -> Any:
         return T[m.msgtype](header=header(f["header"]), twist=twist)
     if m.msgtype == "sensor_msgs/msg/Imu":
         q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
-        return T[m.msgtype](header=header(f["header"]), orientation=q, orientation_covariance=np.zeros(9),
-                            angular_velocity=V3(x=f["gyro"][0], y=f["gyro"][1], z=f["gyro"][2]),
-                            angular_velocity_covariance=np.zeros(9),
-                            linear_acceleration=V3(x=f["acc"][0], y=f["acc"][1], z=f["acc"][2]),
-                            linear_acceleration_covariance=np.zeros(9))
+        return T[m.msgtype](
+            header=header(f["header"]),
+            orientation=q,
+            orientation_covariance=np.zeros(9),
+            angular_velocity=V3(x=f["gyro"][0], y=f["gyro"][1], z=f["gyro"][2]),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=V3(x=f["acc"][0], y=f["acc"][1], z=f["acc"][2]),
+            linear_acceleration_covariance=np.zeros(9),
+        )
     raise ValueError(m.msgtype)
 
 
