@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from datatools.synth.world import World
 
@@ -33,8 +34,10 @@ class SensorConfig:
     """Noise of the recorded sensors (metres, radians, seconds)."""
 
     gps_sigma_m: float = 0.8  # white noise per fix
-    gps_bias_walk_m: float = 0.15  # random-walk bias per step
-    gps_bias_init_m: float = 1.5
+    gps_bias_init_m: float = 1.5  # the slowly varying bias: its standard deviation per axis, at any time
+    gps_bias_tau_steps: float = 120.0
+    """Correlation time of the bias (first-order Gauss-Markov, ~35 s). A random walk instead grows without
+    bound: ~4 m per axis by the end of a 600-step traversal, which no receiver does."""
     gps_dropout_prob: float = 0.15  # chance per trajectory of one dropout burst
     gps_dropout_steps: tuple[int, int] = (3, 20)
     odom_scale_sigma: float = 0.03
@@ -44,6 +47,20 @@ class SensorConfig:
     compass_sigma: float = 0.06
     compass_bias_sigma: float = 0.05
     altitude_m: float = 10.0
+
+
+def gps_bias_step(bias: np.ndarray, rng: np.random.Generator, config: SensorConfig) -> np.ndarray:
+    """One step of the bias process: b <- a*b + sqrt(1 - a^2)*sigma*N(0, 1), stationary std sigma."""
+    a = math.exp(-1.0 / max(config.gps_bias_tau_steps, 1e-9))
+    return a * bias + math.sqrt(1.0 - a * a) * config.gps_bias_init_m * rng.normal(0, 1, 2)
+
+
+def gps_bias(rng: np.random.Generator, t_len: int, config: SensorConfig) -> np.ndarray:
+    """``(t_len, 2)`` bias of one trajectory's fixes, starting from the stationary distribution."""
+    a = math.exp(-1.0 / max(config.gps_bias_tau_steps, 1e-9))
+    shocks = rng.normal(0, 1, (t_len, 2)) * (math.sqrt(1.0 - a * a) * config.gps_bias_init_m)
+    shocks[0] = rng.normal(0, config.gps_bias_init_m, 2)
+    return lfilter([1.0], [1.0, -a], shocks, axis=0)
 
 
 @dataclass
@@ -128,7 +145,7 @@ def sensor_readings(
     """
     t_len = len(poses)
     # GPS: white noise plus a slowly wandering bias, and possibly one dropout burst.
-    bias = rng.normal(0, config.gps_bias_init_m, 2) + np.cumsum(rng.normal(0, config.gps_bias_walk_m, (t_len, 2)), 0)
+    bias = gps_bias(rng, t_len, config)
     gps_xy = poses[:, :2] + bias + rng.normal(0, config.gps_sigma_m, (t_len, 2))
     latlong = world.world_to_latlon(gps_xy)
     fixed = np.ones(t_len, bool)

@@ -20,7 +20,7 @@ import numpy as np
 
 from datatools.synth.camera import Camera, CameraConfig, Exposure
 from datatools.synth.errors import SynthInputError
-from datatools.synth.robot import RobotConfig, SensorConfig, is_blocked, unicycle_step, wrap_angle
+from datatools.synth.robot import RobotConfig, SensorConfig, gps_bias_step, is_blocked, unicycle_step, wrap_angle
 from datatools.synth.world import World
 
 
@@ -85,7 +85,7 @@ class SimEnv:
         self.pose = res.pose
         self.collision, self.outside = res.collided, res.outside
         self.time += dt
-        self._gps_bias += self.rng.normal(0, self.sensors.gps_bias_walk_m, 2)
+        self._gps_bias = gps_bias_step(self._gps_bias, self.rng, self.sensors)
         return self.observe()
 
     def step_towards(self, target_xy: np.ndarray, speed: float = 1.0, lookahead_m: float = 1.4) -> Observation:

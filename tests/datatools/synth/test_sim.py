@@ -76,3 +76,23 @@ def test_waypoint_steps_reach_the_target(env: SimEnv) -> None:
         if np.linalg.norm(obs.true_pose[:2] - target) < 0.3:
             break
     assert np.linalg.norm(obs.true_pose[:2] - target) < 0.3
+
+
+def test_gps_bias_wanders_but_stays_bounded() -> None:
+    from datatools.synth.robot import SensorConfig, gps_bias, gps_bias_step
+
+    cfg = SensorConfig()
+    rng = np.random.default_rng(0)
+    runs = np.stack([gps_bias(rng, 1500, cfg) for _ in range(300)])  # (300, T, 2)
+    for t in (0, 600, 1499):  # stationary: the same spread at the start and after a long traversal
+        assert np.std(runs[:, t]) == pytest.approx(cfg.gps_bias_init_m, rel=0.12)
+    lag = int(cfg.gps_bias_tau_steps)
+    corr = np.mean(runs[:, 500] * runs[:, 500 + lag]) / np.var(runs[:, 500])
+    assert corr == pytest.approx(np.exp(-1.0), abs=0.12)
+    b = np.zeros(2)  # the closed loop's one-step form has the same spread
+    tail = []
+    for k in range(6000):
+        b = gps_bias_step(b, rng, cfg)
+        if k > 1000:
+            tail.append(b.copy())
+    assert np.std(tail) == pytest.approx(cfg.gps_bias_init_m, rel=0.25)

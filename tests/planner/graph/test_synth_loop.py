@@ -30,7 +30,7 @@ oracle = pytest.importorskip("datatools.synth.oracle", reason="the synthetic wor
 pytest.importorskip("datatools.synth.sim", reason="the synthetic world's closed loop (issue 3)")
 
 EXACT = robot_mod.SensorConfig(
-    gps_sigma_m=0.0, gps_bias_walk_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0
+    gps_sigma_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0
 )
 
 
