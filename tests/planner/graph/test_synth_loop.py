@@ -29,9 +29,7 @@ robot_mod = pytest.importorskip("datatools.synth.robot", reason="the synthetic w
 oracle = pytest.importorskip("datatools.synth.oracle", reason="the synthetic world (issue 3)")
 pytest.importorskip("datatools.synth.sim", reason="the synthetic world's closed loop (issue 3)")
 
-EXACT = robot_mod.SensorConfig(
-    gps_sigma_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0
-)
+EXACT = robot_mod.SensorConfig(gps_sigma_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0)
 
 
 @pytest.fixture(scope="module")
