@@ -91,10 +91,17 @@ def main() -> int:
         if args.places:
             sets["place-to-place pairs"] = place_pairs(graph, true_xy)
         for name, ps in sets.items():
+            tables = {}
             for label, planner in (("trained run", trained), ("oracle costs (ceiling)", ceiling)):
                 rows = planned_route_truth(planner, world, ps, REWARDS, node_xy=true_xy)
+                tables[label] = route_table(rows)
                 print(f"== {name}, {label}")
-                print(format_table(route_table(rows)))
+                print(format_table(tables[label]))
+            mine, best = (tables[k]["rewards"] for k in ("trained run", "oracle costs (ceiling)"))
+            for reward, key in (("grass", "grass_gain_over_distance"), ("sunny", "sunny_gain_over_distance")):
+                ours, ceil = mine[reward][key], best[reward][key]
+                ratio = f"{ours / ceil:.2f}x the ceiling" if ceil and ceil > 0 else "no positive ceiling"
+                print(f"{name}: {reward} gain {ours:+.2f} vs ceiling {ceil:+.2f} -> {ratio} (target gain >= +0.20)")
     print(f"{time.perf_counter() - t0:.0f} s")
     return 0
 
