@@ -80,6 +80,27 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
         raise
 
 
+@contextlib.contextmanager
+def atomic_npy(target: Path, dtype: Any, shape: tuple[int, ...]) -> Iterator[Any]:
+    """Yield a writable ``.npy`` memmap of ``shape`` that becomes ``target`` when the block ends without error
+    (flushed, then renamed); on an error the temporary sibling is removed and ``target`` is untouched."""
+    import numpy as np
+
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale_siblings(target)
+    tmp = temp_sibling(target)
+    try:
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
+        yield out
+        out.flush()
+        del out
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def atomic_write_bytes(target: Path, data: bytes) -> None:
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)

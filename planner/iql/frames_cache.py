@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from datatools import images
-from datatools.atomic import sweep_stale_siblings, temp_sibling
+from datatools.atomic import atomic_npy
 from datatools.dataset import Dataset
 
 DEFAULT_SIZE = (64, 48)
@@ -94,12 +94,8 @@ def frames_for(
 
 
 def _write_cache(dataset: Dataset, size: tuple[int, int], path: Path, progress: bool, workers: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    sweep_stale_siblings(path)
-    tmp = temp_sibling(path)
     w, h = size
-    try:
-        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(dataset.num_frames, h, w, 3))
+    with atomic_npy(path, np.uint8, (dataset.num_frames, h, w, 3)) as out:
         row = 0
         bar = tqdm(total=dataset.num_frames, desc="decoding frames", unit="frame", disable=not progress)
         for batch in dataset.iter_batches(["image"], batch_size=1024):
@@ -108,9 +104,3 @@ def _write_cache(dataset: Dataset, size: tuple[int, int], path: Path, progress: 
             row += len(jpegs)
             bar.update(len(jpegs))
         bar.close()
-        out.flush()
-        del out
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise

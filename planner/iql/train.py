@@ -18,7 +18,6 @@ import csv
 import hashlib
 import io
 import json
-import os
 import queue
 import shutil
 import threading
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datatools.atomic import atomic_write_bytes, sweep_stale_siblings, temp_sibling
+from datatools.atomic import atomic_npy, atomic_write_bytes
 from datatools.dataset import Dataset
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError, TrainingInputError
@@ -380,15 +379,9 @@ def crop_features(
     path = cache / f"features-{hashlib.sha256(key.encode()).hexdigest()[:20]}.npy"
     if path.is_file():
         return np.load(path, mmap_mode="r")
-    cache.mkdir(parents=True, exist_ok=True)
-    sweep_stale_siblings(path)
-    tmp = temp_sibling(path)
     rng = np.random.default_rng(seed)
     chunk = 1024
-    try:
-        out = np.lib.format.open_memmap(
-            tmp, mode="w+", dtype=np.float32, shape=(crops, len(frames), run.config.feature_dim)
-        )
+    with atomic_npy(path, np.float32, (crops, len(frames), run.config.feature_dim)) as out:
         bar = tqdm(total=crops * len(frames), desc="encoding crops", unit="frame", disable=not progress)
         for c in range(crops):
             for i in range(0, len(frames), chunk):
@@ -396,12 +389,6 @@ def crop_features(
                 out[c, i : i + len(batch)] = run.encode(batch)
                 bar.update(len(batch))
         bar.close()
-        out.flush()
-        del out
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return np.load(path, mmap_mode="r")
 
 
