@@ -135,9 +135,20 @@ def _make_pairs(gt: Mapping[str, np.ndarray], start: list[int], goal: list[int])
     return Pairs(s, gl, np.asarray(gt["world_id"])[gl], xy[s], xy[gl], vec, vec[:, 2].astype(np.float64))
 
 
-def _worlds(synth_dir: Path) -> dict[str, Path]:
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    return {w["world_id"]: synth_dir / w["world_file"] for w in manifest["worlds"]}
+class SynthWorlds:
+    """The worlds of a ``revind synth`` output, each loaded once (with it the oracle graphs it caches)."""
+
+    def __init__(self, synth_dir: Path) -> None:
+        manifest = json.loads((Path(synth_dir) / "synth.json").read_text())
+        self.files = {w["world_id"]: Path(synth_dir) / w["world_file"] for w in manifest["worlds"]}
+        self._loaded: dict[str, Any] = {}
+
+    def __getitem__(self, world_id: str) -> Any:
+        if world_id not in self._loaded:
+            from datatools.synth.world import World
+
+            self._loaded[world_id] = World.load(self.files[world_id])
+        return self._loaded[world_id]
 
 
 def _search_limit(max_rho: float) -> float:
@@ -155,15 +166,14 @@ def sample_detour_pairs(
     per_goal: int = 10,
     seed: int = 1,
     progress: bool = False,
+    worlds: SynthWorlds | None = None,
 ) -> tuple[Pairs, int]:
     """Pairs whose oracle distance path is >= DETOUR_RATIO x the straight line (and the goals searched)."""
     from datatools.synth.oracle import cost_to_go
-    from datatools.synth.world import World
 
     rng = np.random.default_rng(seed)
     xy = np.stack([gt["x"], gt["y"]], 1)
-    files = _worlds(synth_dir)
-    worlds: dict[str, Any] = {}
+    worlds = worlds if worlds is not None else SynthWorlds(synth_dir)
     start: list[int] = []
     goal: list[int] = []
     searched = 0
@@ -175,8 +185,7 @@ def sample_detour_pairs(
         near = np.nonzero((d >= min_rho) & (d <= max_rho) & (gt["world_id"] == gt["world_id"][g]))[0]
         if len(near) == 0:
             continue
-        wid = str(gt["world_id"][g])
-        world = worlds.setdefault(wid, World.load(files[wid]))
+        world = worlds[str(gt["world_id"][g])]
         searched += 1
         try:
             field = cost_to_go(world, xy[g], ORACLE_REWARDS["distance"], limit=_search_limit(max_rho))
@@ -200,19 +209,17 @@ def oracle_costs(
     terrain_reward: Mapping[str, float],
     progress: bool = False,
     limit: float = np.inf,
+    worlds: SynthWorlds | None = None,
 ) -> np.ndarray:
     """Optimal cost from each pair's start to its goal on the true raster (one Dijkstra per goal)."""
     from datatools.synth.oracle import cost_to_go
-    from datatools.synth.world import World
 
-    files = _worlds(synth_dir)
+    worlds = worlds if worlds is not None else SynthWorlds(synth_dir)
     out = np.full(len(pairs.start), np.inf)
-    worlds: dict[str, Any] = {}
     goals = np.unique(pairs.goal)
     for g in tqdm(goals, desc="oracle", disable=not progress):
         sel = np.nonzero(pairs.goal == g)[0]
-        wid = str(pairs.world[sel[0]])
-        world = worlds.setdefault(wid, World.load(files[wid]))
+        world = worlds[str(pairs.world[sel[0]])]
         field = cost_to_go(world, pairs.goal_xy[sel[0]], terrain_reward, limit=limit)
         rc = world.world_to_cell(pairs.start_xy[sel])
         inside = (rc[:, 0] >= 0) & (rc[:, 0] < field.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < field.shape[1])
@@ -256,8 +263,17 @@ def evaluate_values(
     max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
     limit = _search_limit(max_rho)
     pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    worlds = SynthWorlds(synth_dir)
     detour_set, searched = sample_detour_pairs(
-        synth_dir, gt, detour_pairs, min_rho, max_rho, max_goals=detour_goals, seed=seed + 1, progress=progress
+        synth_dir,
+        gt,
+        detour_pairs,
+        min_rho,
+        max_rho,
+        max_goals=detour_goals,
+        seed=seed + 1,
+        progress=progress,
+        worlds=worlds,
     )
     frames = frames_for(dataset, run.image_size, progress=progress)
     rows = np.unique(np.concatenate([pairs.start, detour_set.start]))
@@ -273,14 +289,14 @@ def evaluate_values(
     sets = {"random": pairs, "detour": detour_set}
     scored: dict[str, dict[str, np.ndarray]] = {}
     for name, ps in sets.items():
-        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit)
+        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit, worlds=worlds)
         scored[name] = {"distance": dist, "path_m": dist * _nominal_step()}
     for head, oracle in rewards.items():
         out: dict[str, Any] = {"oracle": oracle}
         for name, ps in sets.items():
             cost = scored[name]["distance"] if oracle == "distance" else None
             if cost is None:
-                cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit)
+                cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit, worlds=worlds)
             path_m = scored[name]["path_m"]
             ok = np.isfinite(cost) & np.isfinite(path_m)
             f = feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0]
