@@ -14,6 +14,11 @@ Per reward, against the oracle's optimal cost-to-go on the true raster (``datato
   among exploration frames beside obstacles — so goals are searched until enough are found);
 * within ρ bins, the rank correlation of −V with the oracle cost (does it rank the costlier routes
   higher at equal distance?), averaged over bins weighted by their pair counts.
+
+On the detour set the report also gives the partial Spearman given ρ and, where ``synth.json`` records
+the camera, both Spearmans on the pairs whose goal lies inside the start frame's field of view: V sees
+only the image ahead and the goal vector, so an obstacle between a start and a goal behind it is not in
+its input (on the synthetic worlds about two thirds of detour pairs are like that).
 """
 
 from __future__ import annotations
@@ -106,6 +111,19 @@ def ground_truth_for(dataset: Dataset, synth_dir: Path) -> dict[str, np.ndarray]
         c: np.asarray(gt.column(c).to_pylist() if c == "world_id" else gt.column(c).to_numpy())[rows_a]
         for c in ("world_id", "x", "y", "yaw")
     }
+
+
+def goal_in_view(goal_vec: np.ndarray, hfov_deg: float) -> np.ndarray:
+    """Whether each goal ``[sin φ, cos φ, ρ]`` lies within the camera's horizontal field of view."""
+    phi = np.degrees(np.arctan2(goal_vec[:, 0], goal_vec[:, 1]))
+    return np.abs(phi) <= hfov_deg / 2.0
+
+
+def camera_hfov_deg(synth_dir: Path) -> float | None:
+    """The synthetic camera's horizontal field of view from ``synth.json`` (None where not recorded)."""
+    manifest = json.loads((synth_dir / "synth.json").read_text())
+    hfov = manifest.get("camera", {}).get("hfov_deg")
+    return float(hfov) if hfov is not None else None
 
 
 def sample_pairs(
@@ -264,6 +282,7 @@ def evaluate_values(
     limit = _search_limit(max_rho)
     pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
     worlds = SynthWorlds(synth_dir)
+    hfov = camera_hfov_deg(synth_dir)
     detour_set, searched = sample_detour_pairs(
         synth_dir,
         gt,
@@ -322,8 +341,18 @@ def evaluate_values(
                         "detour_set_pairs": int(ok.sum()),
                         "detour_set_spearman_neg_v": spearman(neg_v[ok], cost[ok]),
                         "detour_set_spearman_rho": spearman(rho[ok], cost[ok]),
+                        "detour_set_partial_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
                     }
                 )
+                if hfov is not None:
+                    seen = ok & goal_in_view(ps.goal_vec, hfov)
+                    out.update(
+                        {
+                            "detour_set_in_view_pairs": int(seen.sum()),
+                            "detour_set_in_view_spearman_neg_v": spearman(neg_v[seen], cost[seen]),
+                            "detour_set_in_view_spearman_rho": spearman(rho[seen], cost[seen]),
+                        }
+                    )
         report["heads"][head] = out
     report["distance_head_is"] = DISTANCE_HEAD
     return report
@@ -357,9 +386,18 @@ def format_report(report: dict[str, Any]) -> str:
             f"detour set: {d['pairs']} pairs whose oracle path is >= {d['ratio']}x the straight line "
             f"(from {d['goals_searched']} goals searched)"
         )
-        lines.append(f"{'head':<10} {'oracle':<8} {'-V':>6} {'rho':>6}")
+        lines.append(
+            f"{'head':<10} {'oracle':<8} {'-V':>6} {'rho':>6} {'partial':>8} {'in-view -V':>11} {'in-view rho':>11}"
+        )
         for head, h in report["heads"].items():
-            lines.append(
-                f"{head:<10} {h['oracle']:<8} {h['detour_set_spearman_neg_v']:6.3f} {h['detour_set_spearman_rho']:6.3f}"
+            row = (
+                f"{head:<10} {h['oracle']:<8} {h['detour_set_spearman_neg_v']:6.3f} "
+                f"{h['detour_set_spearman_rho']:6.3f} {h['detour_set_partial_given_rho']:8.3f}"
             )
+            if "detour_set_in_view_pairs" in h:
+                row += (
+                    f" {h['detour_set_in_view_spearman_neg_v']:11.3f} {h['detour_set_in_view_spearman_rho']:11.3f}"
+                    f"   (goal in view on {h['detour_set_in_view_pairs']} pairs)"
+                )
+            lines.append(row)
     return "\n".join(lines)

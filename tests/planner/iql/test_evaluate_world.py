@@ -12,7 +12,7 @@ import pytest
 
 from datatools.dataset import Dataset
 from datatools.synth.world import GRASS, PAVEMENT, World
-from planner.iql.evaluate import evaluate_values, format_report
+from planner.iql.evaluate import evaluate_values, format_report, goal_in_view
 from planner.iql.run import load_run
 from planner.iql.train import train
 from tests.planner.iql.test_train_run import tiny_config
@@ -54,7 +54,12 @@ def synth_like(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, Path]
     (root / "synth" / "worlds").mkdir(parents=True)
     world.save(root / "synth" / "worlds" / "w0.npz")
     (root / "synth" / "synth.json").write_text(
-        json.dumps({"worlds": [{"world_id": "w0", "split": "heldout", "world_file": "worlds/w0.npz"}]})
+        json.dumps(
+            {
+                "camera": {"hfov_deg": 90.0},
+                "worlds": [{"world_id": "w0", "split": "heldout", "world_file": "worlds/w0.npz"}],
+            }
+        )
     )
     # True poses: frames scattered on both sides of the wall (the dataset's own odometry is irrelevant).
     rng = np.random.default_rng(0)
@@ -100,5 +105,16 @@ def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
     # The detour set: as many pairs as asked for, all of them across the wall (x = 20 m).
     assert report["detour_set"]["pairs"] == 60 and dist["detour_set_pairs"] == 60
     assert dist["detour_set_spearman_rho"] < dist["spearman_rho"]
+    assert -1 <= dist["detour_set_partial_given_rho"] <= 1
+    # Random yaws: about a quarter of the goals lie inside a 90 degree field of view.
+    assert 3 <= dist["detour_set_in_view_pairs"] <= 35
     assert "detour set: 60 pairs" in format_report(report)
+    assert f"goal in view on {dist['detour_set_in_view_pairs']} pairs" in format_report(report)
     assert "distance" in format_report(report)
+
+
+def test_goal_in_view_is_the_bearing_within_half_the_field_of_view() -> None:
+    bearings = np.radians([0.0, 44.0, -44.0, 46.0, -90.0, 180.0])
+    goals = np.stack([np.sin(bearings), np.cos(bearings), np.full(6, 3.0)], axis=1)
+    assert goal_in_view(goals, 90.0).tolist() == [True, True, True, False, False, False]
+    assert goal_in_view(goals, 180.0).tolist() == [True, True, True, True, True, False]
