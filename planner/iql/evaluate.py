@@ -13,7 +13,10 @@ Per reward, against the oracle's optimal cost-to-go on the true raster (``datato
   among the random pairs, and a set of its own (within ``max_rho`` such pairs are rare — ~1% even
   among exploration frames beside obstacles — so goals are searched until enough are found);
 * within ρ bins, the rank correlation of −V with the oracle cost (does it rank the costlier routes
-  higher at equal distance?), averaged over bins weighted by their pair counts.
+  higher at equal distance?), averaged over bins weighted by their pair counts;
+* a reference for the partial Spearman: ρ priced at the per-step cost of the start's own cell
+  ("start terrain", one ground-truth lookup: what a value that knew only the terrain under the robot
+  and ρ would score). It is undefined (nan) for the distance reward, whose cost is the same everywhere.
 
 On the detour set the report also gives the partial Spearman given ρ and, where ``synth.json`` records
 the camera, both Spearmans on the pairs whose goal lies inside the start frame's field of view: V sees
@@ -221,6 +224,21 @@ def sample_detour_pairs(
     return _make_pairs(gt, start, goal), searched
 
 
+def start_terrain_reference(pairs: Pairs, terrain_reward: Mapping[str, float], worlds: SynthWorlds) -> np.ndarray:
+    """ρ times the oracle's per-step cost at each pair's start cell (see the module docstring)."""
+    from datatools.synth.oracle import reward_raster
+
+    out = np.full(len(pairs.start), np.nan)
+    for world_id in np.unique(pairs.world):
+        sel = np.nonzero(pairs.world == world_id)[0]
+        world = worlds[str(world_id)]
+        rc = world.world_to_cell(pairs.start_xy[sel])
+        rows = np.clip(rc[:, 0], 0, world.shape[0] - 1)
+        cols = np.clip(rc[:, 1], 0, world.shape[1] - 1)
+        out[sel] = -reward_raster(world, terrain_reward)[rows, cols] * pairs.rho[sel]
+    return out
+
+
 def oracle_costs(
     synth_dir: Path,
     pairs: Pairs,
@@ -323,6 +341,9 @@ def evaluate_values(
             rho = ps.rho
             if name == "random":
                 detour = ok & (path_m >= DETOUR_RATIO * rho)
+                reference = start_terrain_reference(ps, ORACLE_REWARDS[oracle], worlds)
+                priced = ok.any() and np.ptp(reference[ok] / rho[ok]) > 0  # not where cost is uniform
+                reference_partial = partial_spearman(reference[ok], cost[ok], rho[ok]) if priced else float("nan")
                 out.update(
                     {
                         "pairs": int(ok.sum()),
@@ -333,6 +354,7 @@ def evaluate_values(
                         "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
                         "detour_spearman_rho": spearman(rho[detour], cost[detour]),
                         "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
+                        "start_terrain_partial_given_rho": reference_partial,
                     }
                 )
             else:
@@ -371,13 +393,14 @@ def format_report(report: dict[str, Any]) -> str:
     ]
     lines.append(
         f"{'head':<10} {'oracle':<8} {'-V':>6} {'rho':>6} {'partial':>8} {'detour -V':>10} "
-        f"{'detour rho':>10} {'in-bin -V':>10}"
+        f"{'detour rho':>10} {'in-bin -V':>10} {'start terrain':>13}"
     )
     for head, h in report["heads"].items():
         lines.append(
             f"{head:<10} {h['oracle']:<8} {h['spearman_neg_v']:6.3f} {h['spearman_rho']:6.3f} "
             f"{h['partial_spearman_given_rho']:8.3f} {h['detour_spearman_neg_v']:10.3f} "
-            f"{h['detour_spearman_rho']:10.3f} {h['within_rho_bins_spearman']:10.3f}   "
+            f"{h['detour_spearman_rho']:10.3f} {h['within_rho_bins_spearman']:10.3f} "
+            f"{h['start_terrain_partial_given_rho']:13.3f}   "
             f"(detour pairs {h['detour_pairs']})"
         )
     d = report.get("detour_set")

@@ -102,6 +102,9 @@ def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
     for h in report["heads"].values():
         for key in ("spearman_neg_v", "partial_spearman_given_rho", "within_rho_bins_spearman"):
             assert np.isfinite(h[key]) and -1 <= h[key] <= 1
+    # Grass lies east of x = 20 m: the start's own terrain already ranks grass costs beyond rho.
+    assert report["heads"]["grass"]["start_terrain_partial_given_rho"] > 0.3
+    assert np.isnan(dist["start_terrain_partial_given_rho"])
     # The detour set: as many pairs as asked for, all of them across the wall (x = 20 m).
     assert report["detour_set"]["pairs"] == 60 and dist["detour_set_pairs"] == 60
     assert dist["detour_set_spearman_rho"] < dist["spearman_rho"]
