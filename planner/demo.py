@@ -28,6 +28,7 @@ import numpy as np
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
 from datatools.recon import convert_recon
+from datatools.synth.build import drive_files
 
 REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
 
@@ -102,17 +103,6 @@ def _recon_sample(out: Path) -> int:
     return 0
 
 
-def _files_of(synth_dir: Path, split: str, kind: str) -> list[Path]:
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    return [
-        synth_dir / "hdf5" / f["file"]
-        for w in manifest["worlds"]
-        if w["split"] == split
-        for f in w["files"]
-        if f["kind"] == kind
-    ]
-
-
 def _heldout_world(synth_dir: Path) -> Path:
     manifest = json.loads((synth_dir / "synth.json").read_text())
     world = next(w for w in manifest["worlds"] if w["split"] == "heldout")
@@ -131,7 +121,7 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     for key, (path, split, kind) in datasets.items():
         if not (path / "dataset.json").is_file():
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
-            files = _files_of(synth_dir, split, kind)
+            files = drive_files(synth_dir, split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
         for label in ("grass", "sunny"):
             _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])

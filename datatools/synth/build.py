@@ -31,6 +31,7 @@ and ``under_grass_label``, ``under_sunny_label``; ``collision`` (any collision f
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 import multiprocessing as mp
 import os
@@ -62,6 +63,18 @@ _WORLDS: dict[str, World] = {}
 _CAMERAS: dict[tuple[int, int], Camera] = {}
 _PLANNERS: dict[str, RoutePlanner] = {}
 _CONFIG: SynthConfig | None = None
+
+
+def drive_files(synth_dir: Path, split: str, kind: str) -> list[Path]:
+    """The HDF5 files of one split's drives of one kind (``exploration`` | ``traversal``), manifest order."""
+    manifest = json.loads((Path(synth_dir) / "synth.json").read_text())
+    return [
+        Path(synth_dir) / "hdf5" / f["file"]
+        for w in manifest["worlds"]
+        if w["split"] == split
+        for f in w["files"]
+        if f["kind"] == kind
+    ]
 
 
 def world_specs(cfg: SynthConfig) -> list[dict]:

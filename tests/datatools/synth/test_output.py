@@ -14,6 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from datatools.errors import OutputExistsError, RevindError
+from datatools.synth.build import drive_files
 from datatools.synth.cli import add_synth_parser
 from datatools.synth.world import World
 
@@ -141,6 +142,17 @@ def test_manifest_records_splits_and_sun(tiny_out: Path) -> None:
         assert 0 < w["sun_elevation_rad"] < math.pi / 2
     origins = [tuple(w["gps_origin"]) for w in m["worlds"]]
     assert len(set(origins)) == len(origins)
+    # drive_files reads the same manifest: every file once, under its split and kind, and on disk.
+    by_key = {
+        (split, kind): drive_files(tiny_out, split, kind)
+        for split in ("train", "heldout")
+        for kind in ("exploration", "traversal")
+    }
+    listed = sorted(f["file"] for w in m["worlds"] for f in w["files"])
+    assert sorted(p.name for files in by_key.values() for p in files) == listed
+    assert by_key[("train", "exploration")] and by_key[("heldout", "traversal")]
+    assert not by_key[("train", "traversal")] and not by_key[("heldout", "exploration")]
+    assert all(p.is_file() for files in by_key.values() for p in files)
 
 
 def test_saved_world_recreates_the_generated_one(tiny_out: Path) -> None:
