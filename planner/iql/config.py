@@ -48,7 +48,7 @@ class IQLConfig:
     collision_window: int = 2
     """A collision flag at frames t..t+collision_window makes the sample terminal with reward -C."""
     collision_cost: float | None = None
-    """C; None = 1 / (1 - gamma), the return of never reaching the goal."""
+    """C; None = 1 / (1 - gamma), the return of never reaching the goal (the cpu preset sets 30: see there)."""
     num_waypoints: int = 5
     """Action = the next num_waypoints positions (x, y) in the robot frame."""
     goal_source: str = "odometry"
@@ -144,6 +144,7 @@ def cpu_preset() -> IQLConfig:
         batch_size=64,
         polyak=0.02,
         goal_max_steps=25,
+        collision_cost=30.0,
         steps=6000,
         threads=1,
         log_every=100,

@@ -84,6 +84,9 @@ def test_presets_meet_the_issue() -> None:
     assert paper.image_size == (64, 48) and paper.crop_pad == 4 and paper.goal_max_steps == 50
     assert cpu.goal_max_steps <= 25 and cpu.steps * cpu.polyak >= cpu.goal_max_steps
     assert paper.collision_penalty == pytest.approx(100.0)
+    # cpu: a crash still costs more than reaching any goal it trains on (−1 per step, goal_max_steps away).
+    worst_goal = (1 - cpu.gamma**cpu.goal_max_steps) / (1 - cpu.gamma)
+    assert worst_goal < cpu.collision_penalty < paper.collision_penalty
 
 
 def test_train_cli_writes_a_complete_run(dataset, tmp_path: Path, capsys) -> None:
