@@ -1,0 +1,149 @@
+"""Value quality on the synthetic benchmark set (issue 6), in one run: −V beside ρ for every run asked for.
+
+    python tests/benchmarks/bench_values.py OUT [--synth-preset bench] [--collision-cost 30 100] [--seeds 0 1]
+                                                [--steps N] [--summary-only]
+
+Stages under ``OUT``, each reused when its output exists (so a killed run resumes, and more seeds or costs
+can be added later): ``synth/`` (``revind synth --preset bench``), three datasets (``train``: the training
+worlds' exploration, with HSV grass/sunny labels and the demo's rewards; ``target``: the held-out
+traversals; ``hx``: the held-out exploration, frames beside obstacles), one ``cpu``-preset run per
+(collision cost, seed) under ``runs/`` and its ``revind eval-values`` report on both held-out sets
+(``runs/*/eval_*.json``).
+
+Prints, per run and held-out set, for every head: the partial Spearman of −V with the oracle cost given ρ
+(target >= 0.5) beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup), the
+within-ρ-bin Spearman, and on the detour set (oracle path >= 1.3x the straight line) −V's Spearman beside
+ρ's (target: ρ + 0.15); then the mean and range over seeds per collision cost. Timing: bench synth ~6.5 min,
+each run ~7 min plus ~3 min of evaluation on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from datatools.atomic import atomic_write_json  # noqa: E402
+from datatools.dataset import Dataset  # noqa: E402
+from datatools.recon import convert_recon  # noqa: E402
+from datatools.synth.build import drive_files  # noqa: E402
+from planner.cli import build_parser  # noqa: E402
+from planner.demo import REWARD_SPECS  # noqa: E402
+from planner.iql.evaluate import evaluate_values  # noqa: E402
+from planner.iql.run import load_run  # noqa: E402
+
+DATASETS = {"train": ("train", "exploration"), "target": ("heldout", "traversal"), "hx": ("heldout", "exploration")}
+EVAL_SETS = ("target", "hx")
+
+
+def cli(argv: list[str]) -> Any:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+def log(msg: str, started: float) -> None:
+    print(f"[{time.perf_counter() - started:7.1f} s] {msg}", flush=True)
+
+
+def prepare(out: Path, synth_preset: str, started: float) -> None:
+    synth = out / "synth"
+    if not (synth / "synth.json").is_file():
+        log(f"synth --preset {synth_preset}", started)
+        cli(["synth", str(synth), "--preset", synth_preset, "--workers", "2"])
+    for name, (split, kind) in DATASETS.items():
+        path = out / name
+        if not (path / "dataset.json").is_file():
+            files = drive_files(synth, split, kind)
+            log(f"convert {len(files)} {split} {kind} drives -> {name}", started)
+            convert_recon(files, path, workers=2, progress=False, name=name)
+    train = out / "train"
+    have = set(Dataset(train).rewards())
+    for label in ("grass", "sunny"):
+        if label not in have:
+            cli(["label", "hsv", str(train), "--preset", label, "--name", label, "--workers", "2"])
+            cli(["reward", str(train), "--name", label, "--spec", REWARD_SPECS[label]])
+
+
+def run_name(cost: float, seed: int, steps: int | None) -> str:
+    return f"C{cost:g}_s{seed}" + (f"_{steps}" if steps else "")
+
+
+def train_and_evaluate(out: Path, cost: float, seed: int, steps: int | None, started: float) -> Path:
+    run_dir = out / "runs" / run_name(cost, seed, steps)
+    status = json.loads((run_dir / "run.json").read_text())["status"] if (run_dir / "run.json").is_file() else None
+    if status != "complete":
+        log(f"train {run_dir.name}", started)
+        argv = ["train", str(out / "train"), "--reward", "grass", "--reward", "sunny", "-o", str(run_dir)]
+        argv += ["--preset", "cpu", "--collision-cost", str(cost), "--seed", str(seed), "--no-progress"]
+        argv += ["--resume"] if status == "training" else ["--overwrite"]
+        argv += ["--steps", str(steps)] if steps else []
+        cli(argv)
+    for name in EVAL_SETS:
+        report_file = run_dir / f"eval_{name}.json"
+        if not report_file.is_file():
+            log(f"eval-values {run_dir.name} on {name}", started)
+            report = evaluate_values(load_run(run_dir), Dataset(out / name), out / "synth")
+            atomic_write_json(report_file, report)
+    return run_dir
+
+
+def head_row(run: str, frames: str, head: str, h: dict[str, Any]) -> str:
+    return (
+        f"{run:<14} {frames:<7} {head:<9} {h['partial_spearman_given_rho']:8.3f} "
+        f"{h['start_terrain_partial_given_rho']:9.3f} {h['within_rho_bins_spearman']:7.3f} "
+        f"{h['detour_set_spearman_neg_v']:9.3f} {h['detour_set_spearman_rho']:10.3f}"
+    )
+
+
+def summarize(run_dirs: list[Path]) -> None:
+    header = f"{'run':<14} {'frames':<7} {'head':<9} {'partial':>8} {'reference':>9} {'in-bin':>7}"
+    print(f"\n{header} {'detour -V':>9} {'detour rho':>10}")
+    by_cost: dict[tuple[str, str, str], list[float]] = {}
+    for run_dir in run_dirs:
+        for frames in EVAL_SETS:
+            report = json.loads((run_dir / f"eval_{frames}.json").read_text())
+            for head, h in report["heads"].items():
+                print(head_row(run_dir.name, frames, head, h))
+                cost = run_dir.name.split("_")[0]
+                by_cost.setdefault((cost, frames, head), []).append(h["partial_spearman_given_rho"])
+    print("\npartial Spearman given rho over seeds (target >= 0.5): mean [min, max]")
+    for (cost, frames, head), values in sorted(by_cost.items()):
+        v = np.asarray(values)
+        print(f"{cost:<6} {frames:<7} {head:<9} {v.mean():6.3f} [{v.min():.3f}, {v.max():.3f}]  ({len(v)} seeds)")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--synth-preset", default="bench")
+    parser.add_argument("--collision-cost", type=float, nargs="+", default=[30.0, 100.0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=None, help="training steps (default: the cpu preset's)")
+    parser.add_argument("--summary-only", action="store_true", help="print what OUT/runs already holds")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    if args.summary_only:
+        run_dirs = sorted(
+            p for p in (args.out / "runs").iterdir() if all((p / f"eval_{s}.json").is_file() for s in EVAL_SETS)
+        )
+    else:
+        prepare(args.out, args.synth_preset, started)
+        run_dirs = [
+            train_and_evaluate(args.out, cost, seed, args.steps, started)
+            for cost in args.collision_cost
+            for seed in args.seeds
+        ]
+    summarize(run_dirs)
+    log("done", started)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
