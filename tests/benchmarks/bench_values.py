@@ -111,12 +111,13 @@ def summarize(run_dirs: list[Path]) -> None:
             report = json.loads((run_dir / f"eval_{frames}.json").read_text())
             for head, h in report["heads"].items():
                 print(head_row(run_dir.name, frames, head, h))
-                cost = run_dir.name.split("_")[0]
-                by_cost.setdefault((cost, frames, head), []).append(h["partial_spearman_given_rho"])
+                cost, _seed, *steps = run_dir.name.split("_")  # run_name(): C<cost>_s<seed>[_<steps>]
+                group = "_".join([cost, *steps])
+                by_cost.setdefault((group, frames, head), []).append(h["partial_spearman_given_rho"])
     print("\npartial Spearman given rho over seeds (target >= 0.5): mean [min, max]")
     for (cost, frames, head), values in sorted(by_cost.items()):
         v = np.asarray(values)
-        print(f"{cost:<6} {frames:<7} {head:<9} {v.mean():6.3f} [{v.min():.3f}, {v.max():.3f}]  ({len(v)} seeds)")
+        print(f"{cost:<12} {frames:<7} {head:<9} {v.mean():6.3f} [{v.min():.3f}, {v.max():.3f}]  ({len(v)} seeds)")
 
 
 def main() -> int:
