@@ -136,6 +136,14 @@ def cpu_preset() -> IQLConfig:
     13.4 steps/s on a quiet machine (3 rewards + distance: ~7.5 min for 6000 steps). 6000 rather than 3000
     steps: on the demo world the grass head's within-ρ-bin Spearman against the oracle rose from 0.10 to
     0.47 (partial Spearman given ρ 0.06 -> 0.49), see issue 6's note.
+
+    Collision cost C = 30 rather than the default 1 / (1 - γ) = 100. A crash still costs more than any goal
+    this preset trains on (at most ``(1 - γ^25) / (1 - γ)`` = 22.2 under −1 per step), but no longer
+    dominates the critic: with C = 100 and batches of 64 the rare −100 targets (0.65% of samples) go with a
+    Q loss of 50-120 per head (3-7 with C = 30) and, through the shared encoder, the values drift down over
+    training (distance head mean V −20 at 6000 steps, −28.5 at 20,000; −15 with C = 30 at 6000). On the
+    bench set's held-out traversal frames (``tests/benchmarks/bench_values.py``) the grass head's partial
+    Spearman given ρ: C = 100, seeds 0/1/2: 0.04 / 0.71 / 0.05; C = 30: 0.73 / 0.76 / 0.76.
     """
     return IQLConfig(
         encoder_channels=(8, 16, 16),
