@@ -11,10 +11,10 @@ traversals; ``hx``: the held-out exploration, frames beside obstacles), one ``cp
 (``runs/*/eval_*.json``).
 
 Prints, per run and held-out set, for every head: the partial Spearman of −V with the oracle cost given ρ
-(target >= 0.5) beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup), the
-within-ρ-bin Spearman, and on the detour set (oracle path >= 1.3x the straight line) −V's Spearman beside
-ρ's (target: ρ + 0.15); then the mean and range over seeds per collision cost. Timing: bench synth ~6.5 min,
-each run ~7 min plus ~3 min of evaluation on 2 cores.
+(target >= 0.5) beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup) and
+their ratio, the within-ρ-bin Spearman, and on the detour set (oracle path >= 1.3x the straight line) −V's
+Spearman beside ρ's and the margin (target: +0.15); then the mean and range over seeds per collision cost.
+Timing: bench synth ~6.5 min, each run ~7 min plus ~3 min of evaluation on 2 cores.
 """
 
 from __future__ import annotations
@@ -95,16 +95,19 @@ def train_and_evaluate(out: Path, cost: float, seed: int, steps: int | None, sta
 
 
 def head_row(run: str, frames: str, head: str, h: dict[str, Any]) -> str:
+    partial, reference = h["partial_spearman_given_rho"], h["start_terrain_partial_given_rho"]
+    detour_v, detour_rho = h["detour_set_spearman_neg_v"], h["detour_set_spearman_rho"]
+    ratio = f"{partial / reference:6.2f}x" if np.isfinite(reference) else f"{'-':>7}"  # nan: cost uniform
     return (
-        f"{run:<14} {frames:<7} {head:<9} {h['partial_spearman_given_rho']:8.3f} "
-        f"{h['start_terrain_partial_given_rho']:9.3f} {h['within_rho_bins_spearman']:7.3f} "
-        f"{h['detour_set_spearman_neg_v']:9.3f} {h['detour_set_spearman_rho']:10.3f}"
+        f"{run:<14} {frames:<7} {head:<9} {partial:8.3f} {reference:9.3f} {ratio} "
+        f"{h['within_rho_bins_spearman']:7.3f} {detour_v:9.3f} {detour_rho:10.3f} {detour_v - detour_rho:+11.3f}"
     )
 
 
 def summarize(run_dirs: list[Path]) -> None:
-    header = f"{'run':<14} {'frames':<7} {'head':<9} {'partial':>8} {'reference':>9} {'in-bin':>7}"
-    print(f"\n{header} {'detour -V':>9} {'detour rho':>10}")
+    header = f"{'run':<14} {'frames':<7} {'head':<9} {'partial':>8} {'reference':>9} {'ratio':>7} {'in-bin':>7}"
+    print(f"\n{header} {'detour -V':>9} {'detour rho':>10} {'-V - rho':>11}")
+    print("(targets: partial >= 0.5; on the detour set -V - rho >= +0.15)")
     by_cost: dict[tuple[str, str, str], list[float]] = {}
     for run_dir in run_dirs:
         for frames in EVAL_SETS:
