@@ -122,13 +122,6 @@ def goal_in_view(goal_vec: np.ndarray, hfov_deg: float) -> np.ndarray:
     return np.abs(phi) <= hfov_deg / 2.0
 
 
-def camera_hfov_deg(synth_dir: Path) -> float | None:
-    """The synthetic camera's horizontal field of view from ``synth.json`` (None where not recorded)."""
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    hfov = manifest.get("camera", {}).get("hfov_deg")
-    return float(hfov) if hfov is not None else None
-
-
 def sample_pairs(
     gt: Mapping[str, np.ndarray], goals: int, starts_per_goal: int, min_rho: float, max_rho: float, seed: int = 0
 ) -> Pairs:
@@ -162,6 +155,9 @@ class SynthWorlds:
     def __init__(self, synth_dir: Path) -> None:
         manifest = json.loads((Path(synth_dir) / "synth.json").read_text())
         self.files = {w["world_id"]: Path(synth_dir) / w["world_file"] for w in manifest["worlds"]}
+        hfov = manifest.get("camera", {}).get("hfov_deg")
+        self.hfov_deg: float | None = float(hfov) if hfov is not None else None
+        """The camera's horizontal field of view (None where synth.json does not record it)."""
         self._loaded: dict[str, Any] = {}
 
     def __getitem__(self, world_id: str) -> Any:
@@ -300,7 +296,6 @@ def evaluate_values(
     limit = _search_limit(max_rho)
     pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
     worlds = SynthWorlds(synth_dir)
-    hfov = camera_hfov_deg(synth_dir)
     detour_set, searched = sample_detour_pairs(
         synth_dir,
         gt,
@@ -366,8 +361,8 @@ def evaluate_values(
                         "detour_set_partial_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
                     }
                 )
-                if hfov is not None:
-                    seen = ok & goal_in_view(ps.goal_vec, hfov)
+                if worlds.hfov_deg is not None:
+                    seen = ok & goal_in_view(ps.goal_vec, worlds.hfov_deg)
                     out.update(
                         {
                             "detour_set_in_view_pairs": int(seen.sum()),
