@@ -203,12 +203,12 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
 
 
 def _run_status(run_dir: Path) -> str | None:
-    from planner.iql.run import read_run_meta
+    from planner.iql.run import RunDir
 
     if not run_dir.is_dir():
         return None
     try:
-        return read_run_meta(run_dir).get("status")
+        return RunDir(run_dir).status()
     except Exception:  # noqa: BLE001 - an unreadable run is redone
         return None
 

@@ -1,12 +1,11 @@
 """``revind train --method bc|fbc``: a baseline run in the run-directory format of IQL runs.
 
-The loop, the batches, checkpoints, metrics and resume are IQL's (:mod:`planner.iql.train`); only the
+The loop, the batches, checkpoints, metrics and resume are IQL's (:mod:`planner.iql.loop`); only the
 learner (:class:`planner.baselines.bc.BCLearner`) and, for fBC, the frames it may sample differ.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,20 +15,14 @@ import torch
 
 from datatools.dataset import Dataset
 from planner.baselines.bc import BC_HEAD, BCLearner, build_policy_model, top_trajectories
+from planner.iql.batches import ImageBatches
 from planner.iql.config import IQLConfig
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
-from planner.iql.run import (
-    CHECKPOINT_FILE,
-    METRICS_FILE,
-    load_checkpoint,
-    now_utc,
-    prepare_run_dir,
-    read_run_meta,
-    write_run_meta,
-)
+from planner.iql.loop import train_in
+from planner.iql.run import DatasetLink, RunDir, RunMeta, now_utc
 from planner.iql.sampler import GoalSampler, TrajectoryData
-from planner.iql.train import ImageBatches, MetricsLog, read_rewards, run_updates
+from planner.iql.train import read_rewards
 
 BASELINE_METHODS = ("bc", "fbc")
 
@@ -51,6 +44,34 @@ def _check_rewards(method: str, rewards: Sequence[str]) -> list[str]:
     return rewards
 
 
+def _baseline_meta(
+    method: str,
+    config: IQLConfig,
+    dataset: Dataset,
+    rewards: list[str],
+    head: str,
+    specs: dict[str, Any],
+    filter_info: dict[str, Any] | None,
+    sampler: GoalSampler,
+) -> RunMeta:
+    return RunMeta(
+        method=method,
+        created_at=now_utc(),
+        status="training",
+        step=0,
+        config_json=config.to_json(),
+        reward_names=rewards,
+        head_names=[head],
+        rewards=specs,
+        filter=filter_info,
+        dataset=DatasetLink.of(dataset),
+        max_training_rho=sampler.goal_distance_percentile(99.0, seed=config.seed),
+        encoder_from=None,
+        image_size=list(config.image_size),
+        notes={"actor_loss": "-E[log pi(a | s, g)] on relabelled goals; the actor trains the encoder"},
+    )
+
+
 def train_baseline(
     dataset_path: str | Path,
     method: str,
@@ -65,18 +86,13 @@ def train_baseline(
 ) -> Path:
     """Train (or resume) a BC or fBC run; returns the run directory. ``stop_after`` as in IQL's ``train``."""
     dataset = Dataset(dataset_path)
-    run_dir = Path(output)
-    if resume:
-        found = read_run_meta(run_dir).get("method", "iql")
-        if found != method:
-            raise RunError(
-                f"is a {found} run, not {method}",
-                path=run_dir,
-                field="method",
-                hint=f"resume with --method {found}",
-            )
-    resumed, rewards = prepare_run_dir(run_dir, dataset.fingerprint, rewards, resume=resume, overwrite=overwrite)
-    meta: dict[str, Any] = resumed or {}
+    directory = RunDir(output)
+    if resume and directory.meta.method != method:
+        found = directory.meta.method
+        raise RunError(
+            f"is a {found} run, not {method}", path=directory.path, field="method", hint=f"resume with --method {found}"
+        )
+    resumed, rewards = directory.prepare(dataset, rewards, resume=resume, overwrite=overwrite)
     rewards = _check_rewards(method, rewards)
     config.validate()
     if config.threads:
@@ -97,61 +113,15 @@ def train_baseline(
     model = build_policy_model(config, [head])
     frames = frames_for(dataset, config.image_size, progress=progress)
     batches = ImageBatches(sampler, frames, config)
-    learner = BCLearner(model, config)
-
-    start = 0
-    rows: list[dict[str, float]] = []
-    if resume and (run_dir / CHECKPOINT_FILE).is_file():
-        state = load_checkpoint(run_dir)
-        learner.load_state_dict(state["learner"])
-        start = int(state["step"])
-        rows = [r for r in json.loads(state["metrics"]) if r["step"] <= start]
-    else:
-        run_dir.mkdir(parents=True, exist_ok=resume)
-        meta = {
-            "created_at": now_utc(),
-            "method": method,
-            "status": "training",
-            "step": 0,
-            "config": config.to_json(),
-            "reward_names": rewards,
-            "head_names": [head],
-            "rewards": specs,
-            "filter": filter_info,
-            "dataset": {
-                "path": str(dataset.path.resolve()),
-                "fingerprint": dataset.fingerprint,
-                "num_frames": dataset.num_frames,
-                "name": dataset.meta.name,
-            },
-            "max_training_rho": sampler.goal_distance_percentile(99.0, seed=config.seed),
-            "encoder_from": None,
-            "image_size": list(config.image_size),
-            "actor_loss": "-E[log pi(a | s, g)] on relabelled goals; the actor trains the encoder",
-        }
-        write_run_meta(run_dir, meta)
-    metrics = MetricsLog(run_dir / METRICS_FILE, rows)
-
-    def checkpoint(step: int) -> None:
-        from planner.iql.run import save_checkpoint
-
-        save_checkpoint(run_dir, {"step": step, "learner": learner.state_dict(), "metrics": json.dumps(metrics.rows)})
-        metrics.write()
-        meta.update(step=step, status="complete" if step >= config.steps else "training", config=config.to_json())
-        write_run_meta(run_dir, meta)
-
-    end = config.steps if stop_after is None else min(config.steps, start + stop_after)
-    for _ in run_updates(
-        learner,  # type: ignore[arg-type]  # the loop needs only .config and .update
+    train_in(
+        directory,
+        BCLearner(model, config),
         batches.at,
-        start,
-        end,
-        metrics=metrics,
-        on_checkpoint=checkpoint,
+        resumed=resumed,
+        new_meta=lambda: _baseline_meta(method, config, dataset, rewards, head, specs, filter_info, sampler),
+        resume=resume,
+        stop_after=stop_after,
         progress=progress,
         desc=f"training {method}",
-    ):
-        pass
-    if end == start:
-        checkpoint(start)
-    return run_dir
+    )
+    return directory.path

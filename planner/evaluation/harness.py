@@ -140,9 +140,9 @@ def ensure_baselines(
     dataset); returns ``{"bc": dir, "fbc:grass": dir, ...}``."""
     from datatools.dataset import Dataset
     from planner.baselines.train import train_baseline
-    from planner.iql.run import read_run_meta
+    from planner.iql.run import RunDir
 
-    dataset = Path(dataset) if dataset is not None else Path(iql_run.meta["dataset"]["path"])
+    dataset = Path(dataset) if dataset is not None else Path(iql_run.meta.dataset.path)
     config = iql_run.config
     if settings.baseline_steps is not None:
         config = config.replace(steps=settings.baseline_steps)
@@ -154,7 +154,7 @@ def ensure_baselines(
             runs[key] = Path(given[key])
             continue
         run_dir = baseline_dir(out, method, reward)
-        status = read_run_meta(run_dir).get("status") if (run_dir / "run.json").is_file() else None
+        status = RunDir(run_dir).status()
         if status != "complete":
             if not dataset.is_dir():
                 raise EvaluationError(

@@ -112,9 +112,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 def config_from_args(args: argparse.Namespace) -> IQLConfig:
     """The preset (or, with --resume, the run's stored config) with the flags given on top."""
     if args.resume:
-        from planner.iql.run import read_run_meta
+        from planner.iql.run import RunDir
 
-        config = IQLConfig.from_json(read_run_meta(args.output)["config"])
+        config = RunDir(args.output).meta.config
     else:
         config = preset(args.preset)
     changes = {
@@ -133,9 +133,9 @@ def _train(args: argparse.Namespace) -> int:
     method = args.method
     if args.resume:
         from planner.iql.errors import RunError
-        from planner.iql.run import read_run_meta
+        from planner.iql.run import RunDir
 
-        stored = read_run_meta(args.output)["method"]
+        stored = RunDir(args.output).meta.method
         if method is not None and method != stored:
             raise RunError(
                 f"is a {stored} run, not {method}",

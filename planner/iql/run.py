@@ -7,6 +7,8 @@
     checkpoint.pt   model, target Qs, optimisers and metrics rows (resumable; batch k is drawn from RNG (seed, k))
     metrics.csv     per logging interval: losses and V statistics per head, terminal and collision fractions
 
+:class:`RunDir` owns the directory: its paths, ``run.json`` as a checked :class:`RunMeta` (with typed links to
+the dataset it was trained on and the run whose encoder it reuses) and ``checkpoint.pt``.
 :func:`load_run` returns a :class:`TrainedRun`. Its evaluations take row-aligned ``features`` (from
 :meth:`TrainedRun.encode`, computed once per frame) and ``goals`` (``[sin φ, cos φ, ρ]`` from
 :func:`planner.geometry.relative_goal`), so a graph builder evaluates many pairs of the same frames at the
@@ -29,6 +31,7 @@ import json
 import shutil
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +39,7 @@ import numpy as np
 import torch
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
+from datatools.dataset import Dataset
 from planner.geometry import steps_from_value
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError
@@ -55,6 +59,19 @@ RUN_FILE = "run.json"
 CHECKPOINT_FILE = "checkpoint.pt"
 METRICS_FILE = "metrics.csv"
 EVAL_CHUNK = 65536
+_REQUIRED = (
+    "created_at",
+    "status",
+    "step",
+    "config",
+    "reward_names",
+    "head_names",
+    "rewards",
+    "dataset",
+    "max_training_rho",
+    "encoder_from",
+    "image_size",
+)
 
 
 def run_version(method: str) -> int:
@@ -62,113 +79,299 @@ def run_version(method: str) -> int:
     return RUN_VERSION if method == IQL_METHOD else BASELINE_RUN_VERSION
 
 
-def write_run_meta(run_dir: Path, meta: dict[str, Any]) -> None:
-    method = str(meta.get("method", IQL_METHOD))
-    atomic_write_json(
-        run_dir / RUN_FILE, {"format": RUN_FORMAT, "version": run_version(method), **meta, "method": method}
-    )
+@dataclass(frozen=True)
+class DatasetLink:
+    """The dataset a run was trained on, as recorded in ``run.json``."""
+
+    path: str
+    """Absolute path at training time."""
+    fingerprint: str
+    """The dataset's frames fingerprint at training time."""
+    num_frames: int
+    name: str | None
+
+    @classmethod
+    def of(cls, dataset: Dataset) -> DatasetLink:
+        return cls(str(dataset.path.resolve()), dataset.fingerprint, dataset.num_frames, dataset.meta.name)
+
+    def is_fresh(self, dataset: Dataset) -> bool:
+        """Whether ``dataset`` holds the frames the run was trained on."""
+        return dataset.fingerprint == self.fingerprint
+
+    def to_json(self) -> dict[str, Any]:
+        return {"path": self.path, "fingerprint": self.fingerprint, "num_frames": self.num_frames, "name": self.name}
 
 
-def read_run_meta(run_dir: str | Path) -> dict[str, Any]:
-    run_dir = Path(run_dir)
-    path = run_dir / RUN_FILE
-    if not path.is_file():
-        raise RunError(f"no {RUN_FILE}", path=run_dir, hint="not a run directory: train one with `revind train`")
-    try:
-        meta = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise RunError(f"invalid JSON ({err.msg})", path=path) from err
-    if meta.get("format") != RUN_FORMAT or meta.get("version") not in READ_VERSIONS:
-        raise RunError(
-            f"format {meta.get('format')!r} v{meta.get('version')!r} is not {RUN_FORMAT!r} "
-            f"v{' or v'.join(str(v) for v in READ_VERSIONS)}",
-            path=path,
-            field="format",
-            hint="written by a newer toolkit: upgrade, or retrain the run",
+@dataclass(frozen=True)
+class EncoderLink:
+    """The run whose frozen encoder a run reuses (``--encoder-from``)."""
+
+    run: str
+    """Absolute path of the source run directory."""
+    fingerprint: str
+    """The source run's fingerprint (:meth:`RunDir.fingerprint`) when it was reused."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"run": self.run, "fingerprint": self.fingerprint}
+
+
+@dataclass
+class RunMeta:
+    """``run.json``: what was trained, on what, and how far (fields: docs/formats.md)."""
+
+    method: str
+    created_at: str
+    status: str
+    """``training`` or ``complete``."""
+    step: int
+    """Step of the latest checkpoint."""
+    config_json: dict[str, Any]
+    """The ``IQLConfig`` as recorded (the run's fingerprint hashes it as is)."""
+    reward_names: list[str]
+    head_names: list[str]
+    rewards: dict[str, dict[str, Any]]
+    """Per reward: the reward set's ``spec``, ``params``, ``key``, ``created_at``, ``labels`` at training time."""
+    dataset: DatasetLink
+    max_training_rho: float
+    encoder_from: EncoderLink | None
+    image_size: list[int]
+    filter: dict[str, Any] | None = None
+    """fBC only: which trajectories the reward filter kept."""
+    notes: dict[str, Any] = field(default_factory=dict)
+    """Sentences stating conventions (``target_network``, ``awr_convention``, ``actor_loss``) and any other
+    recorded key, kept in their order."""
+
+    @property
+    def version(self) -> int:
+        return run_version(self.method)
+
+    @property
+    def config(self) -> IQLConfig:
+        return IQLConfig.from_json(self.config_json)
+
+    @property
+    def is_baseline(self) -> bool:
+        return self.method != IQL_METHOD
+
+    def to_json(self) -> dict[str, Any]:
+        """The recorded key order: IQL runs write ``method`` last, baselines after ``created_at``."""
+        out: dict[str, Any] = {"format": RUN_FORMAT, "version": self.version, "created_at": self.created_at}
+        if self.is_baseline:
+            out["method"] = self.method
+        out.update(
+            status=self.status,
+            step=self.step,
+            config=self.config_json,
+            reward_names=list(self.reward_names),
+            head_names=list(self.head_names),
+            rewards=self.rewards,
         )
-    method = meta.setdefault("method", IQL_METHOD)
-    if method not in METHODS:
-        raise RunError(f"unknown method {method!r}", path=path, field="method", hint=f"one of {', '.join(METHODS)}")
-    if meta["version"] != run_version(method):
-        raise RunError(
-            f"method {method!r} is not a version {meta['version']} run",
-            path=path,
-            field="method",
-            hint="the run.json was edited by hand: retrain the run",
+        if self.is_baseline:
+            out["filter"] = self.filter
+        out.update(
+            dataset=self.dataset.to_json(),
+            max_training_rho=self.max_training_rho,
+            encoder_from=None if self.encoder_from is None else self.encoder_from.to_json(),
+            image_size=list(self.image_size),
+            **self.notes,
         )
-    return meta
+        out["method"] = self.method
+        return out
 
-
-def prepare_run_dir(
-    run_dir: Path, dataset_fingerprint: str, rewards: Sequence[str], *, resume: bool, overwrite: bool
-) -> tuple[dict[str, Any] | None, list[str]]:
-    """Check a run directory before training: on ``resume`` its run.json (same frames, same rewards) and
-    the reward names it was trained for; otherwise refuse an existing directory unless ``overwrite``
-    (then remove it). Returns (the run.json of a resumed run or None, the reward names)."""
-    if resume:
-        meta = read_run_meta(run_dir)
-        if meta["dataset"]["fingerprint"] != dataset_fingerprint:
+    @classmethod
+    def from_json(cls, data: dict[str, Any], path: Path) -> RunMeta:
+        """Check format, version and method, then read every field (a one-line :class:`RunError` if not)."""
+        if data.get("format") != RUN_FORMAT or data.get("version") not in READ_VERSIONS:
             raise RunError(
-                "was trained on other frames (dataset fingerprint differs)",
-                path=run_dir,
-                field="dataset.fingerprint",
-                hint="resume with the dataset it was trained on",
+                f"format {data.get('format')!r} v{data.get('version')!r} is not {RUN_FORMAT!r} "
+                f"v{' or v'.join(str(v) for v in READ_VERSIONS)}",
+                path=path,
+                field="format",
+                hint="written by a newer toolkit: upgrade, or retrain the run",
             )
-        if rewards and list(rewards) != list(meta["reward_names"]):
+        method = data.get("method", IQL_METHOD)
+        if method not in METHODS:
+            raise RunError(f"unknown method {method!r}", path=path, field="method", hint=f"one of {', '.join(METHODS)}")
+        if data["version"] != run_version(method):
             raise RunError(
-                f"was trained for rewards {meta['reward_names']}, not {list(rewards)}",
-                path=run_dir,
-                field="reward",
-                hint="resume with the same --reward flags, or start a new run",
+                f"method {method!r} is not a version {data['version']} run",
+                path=path,
+                field="method",
+                hint="the run.json was edited by hand: retrain the run",
             )
-        return meta, list(meta["reward_names"])
-    if run_dir.exists():
-        if not overwrite:
-            raise OutputExistsError(
-                "run directory exists",
-                path=run_dir,
-                hint="pass --resume to continue it, --overwrite to replace it, or another -o",
-            )
-        shutil.rmtree(run_dir)
-    return None, list(rewards)
+        for key in _REQUIRED:
+            if key not in data:
+                raise RunError(f"no {key!r}", path=path, field=key, hint="the run.json is incomplete: retrain the run")
+        known = {"format", "version", "method", "filter", *_REQUIRED}
+        encoder = data["encoder_from"]
+        return cls(
+            method=method,
+            created_at=data["created_at"],
+            status=data["status"],
+            step=int(data["step"]),
+            config_json=data["config"],
+            reward_names=list(data["reward_names"]),
+            head_names=list(data["head_names"]),
+            rewards=data["rewards"],
+            dataset=DatasetLink(**data["dataset"]),
+            max_training_rho=float(data["max_training_rho"]),
+            encoder_from=None if encoder is None else EncoderLink(**encoder),
+            image_size=list(data["image_size"]),
+            filter=data.get("filter"),
+            notes={k: v for k, v in data.items() if k not in known},
+        )
 
 
-def save_checkpoint(run_dir: Path, state: dict[str, Any]) -> None:
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(run_dir / CHECKPOINT_FILE, buf.getvalue())
-
-
-def load_checkpoint(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / CHECKPOINT_FILE
-    if not path.is_file():
-        raise RunError(f"no {CHECKPOINT_FILE}", path=run_dir, hint="the run never reached its first checkpoint")
-    return torch.load(path, map_location="cpu", weights_only=True)
-
-
-def run_fingerprint(run_dir: Path) -> str:
+def run_fingerprint_of(checkpoint: bytes, config_json: dict[str, Any]) -> str:
+    """A run's fingerprint: the checkpoint's bytes and the recorded config."""
     h = hashlib.sha256()
-    h.update((run_dir / CHECKPOINT_FILE).read_bytes())
-    h.update(json.dumps(read_run_meta(run_dir)["config"], sort_keys=True).encode())
+    h.update(checkpoint)
+    h.update(json.dumps(config_json, sort_keys=True).encode())
     return h.hexdigest()
+
+
+class RunDir:
+    """A run directory: owns its paths; reads ``run.json`` once (checked) and ``checkpoint.pt`` once per load."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._meta: RunMeta | None = None
+
+    @property
+    def meta_path(self) -> Path:
+        return self.path / RUN_FILE
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.path / CHECKPOINT_FILE
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS_FILE
+
+    def exists(self) -> bool:
+        """Whether the directory holds a ``run.json``."""
+        return self.meta_path.is_file()
+
+    def has_checkpoint(self) -> bool:
+        return self.checkpoint_path.is_file()
+
+    @property
+    def meta(self) -> RunMeta:
+        """``run.json``, read and checked on first use."""
+        if self._meta is None:
+            self._meta = self._read_meta()
+        return self._meta
+
+    def _read_meta(self) -> RunMeta:
+        if not self.exists():
+            raise RunError(f"no {RUN_FILE}", path=self.path, hint="not a run directory: train one with `revind train`")
+        try:
+            data = json.loads(self.meta_path.read_text())
+        except json.JSONDecodeError as err:
+            raise RunError(f"invalid JSON ({err.msg})", path=self.meta_path) from err
+        return RunMeta.from_json(data, self.meta_path)
+
+    def status(self) -> str | None:
+        """The run's status (``training``, ``complete``), or None where no ``run.json`` was written yet."""
+        return self.meta.status if self.exists() else None
+
+    def is_fresh(self, dataset: Dataset) -> bool:
+        """Whether ``dataset`` holds the frames this run was trained on."""
+        return self.meta.dataset.is_fresh(dataset)
+
+    def write_meta(self, meta: RunMeta) -> None:
+        atomic_write_json(self.meta_path, meta.to_json())
+        self._meta = meta
+
+    def prepare(
+        self, dataset: Dataset, rewards: Sequence[str], *, resume: bool, overwrite: bool
+    ) -> tuple[RunMeta | None, list[str]]:
+        """Check the directory before training: on ``resume`` its run.json (same frames, same rewards) and the
+        reward names it was trained for; otherwise refuse an existing directory unless ``overwrite`` (then
+        remove it). Returns (the run.json of a resumed run or None, the reward names)."""
+        if resume:
+            meta = self.meta
+            if not self.is_fresh(dataset):
+                raise RunError(
+                    "was trained on other frames (dataset fingerprint differs)",
+                    path=self.path,
+                    field="dataset.fingerprint",
+                    hint="resume with the dataset it was trained on",
+                )
+            if rewards and list(rewards) != meta.reward_names:
+                raise RunError(
+                    f"was trained for rewards {meta.reward_names}, not {list(rewards)}",
+                    path=self.path,
+                    field="reward",
+                    hint="resume with the same --reward flags, or start a new run",
+                )
+            return meta, list(meta.reward_names)
+        if self.path.exists():
+            if not overwrite:
+                raise OutputExistsError(
+                    "run directory exists",
+                    path=self.path,
+                    hint="pass --resume to continue it, --overwrite to replace it, or another -o",
+                )
+            shutil.rmtree(self.path)
+        self._meta = None
+        return None, list(rewards)
+
+    def save_checkpoint(self, state: dict[str, Any]) -> None:
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic_write_bytes(self.checkpoint_path, buf.getvalue())
+
+    def _checkpoint_bytes(self) -> bytes:
+        if not self.has_checkpoint():
+            raise RunError(f"no {CHECKPOINT_FILE}", path=self.path, hint="the run never reached its first checkpoint")
+        return self.checkpoint_path.read_bytes()
+
+    def load_checkpoint(self) -> dict[str, Any]:
+        return _torch_state(self._checkpoint_bytes())
+
+    def fingerprint(self) -> str:
+        """Hash of ``checkpoint.pt`` and the recorded config (what a graph records of its run)."""
+        return run_fingerprint_of(self._checkpoint_bytes(), self.meta.config_json)
+
+    def load(self) -> TrainedRun:
+        """The latest checkpoint's model, ready to evaluate."""
+        meta = self.meta
+        config = meta.config
+        if meta.method == IQL_METHOD:
+            model: Any = build_model(config, meta.head_names)
+        else:
+            from planner.baselines.bc import build_policy_model
+
+            model = build_policy_model(config, meta.head_names)
+        data = self._checkpoint_bytes()
+        model.load_state_dict(_torch_state(data)["learner"]["model"])
+        return TrainedRun(self, model, run_fingerprint_of(data, meta.config_json))
+
+
+def _torch_state(data: bytes) -> dict[str, Any]:
+    return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
 
 
 class TrainedRun:
     """A trained run, ready to evaluate (CPU, no gradients)."""
 
-    def __init__(self, run_dir: Path, meta: dict[str, Any], model: IQLModel, fingerprint: str) -> None:
-        self.run_dir = run_dir
+    def __init__(self, directory: RunDir, model: IQLModel, fingerprint: str) -> None:
+        meta = directory.meta
+        self.directory = directory
+        self.run_dir = directory.path
         self.meta = meta
-        self.config = IQLConfig.from_json(meta["config"])
-        self.reward_names: list[str] = list(meta["reward_names"])
-        self.head_names: list[str] = list(meta["head_names"])
+        self.config = meta.config
+        self.reward_names: list[str] = list(meta.reward_names)
+        self.head_names: list[str] = list(meta.head_names)
         self.gamma = float(self.config.gamma)
-        self.dataset_fingerprint: str = meta["dataset"]["fingerprint"]
+        self.dataset_fingerprint: str = meta.dataset.fingerprint
         self.fingerprint = fingerprint
-        self.max_training_rho = float(meta["max_training_rho"])
+        self.max_training_rho = meta.max_training_rho
         self.image_size: tuple[int, int] = self.config.image_size
-        self.step = int(meta.get("step", 0))
-        self.method: str = str(meta.get("method", IQL_METHOD))
+        self.step = meta.step
+        self.method: str = meta.method
         self.model = model.eval()
 
     @property
@@ -276,18 +479,7 @@ class TrainedRun:
 
 def load_run(run_dir: str | Path) -> TrainedRun:
     """Load a run directory (its latest checkpoint) for evaluation."""
-    run_dir = Path(run_dir)
-    meta = read_run_meta(run_dir)
-    config = IQLConfig.from_json(meta["config"])
-    if meta["method"] == IQL_METHOD:
-        model: Any = build_model(config, meta["head_names"])
-    else:
-        from planner.baselines.bc import build_policy_model
-
-        model = build_policy_model(config, meta["head_names"])
-    state = load_checkpoint(run_dir)
-    model.load_state_dict(state["learner"]["model"])
-    return TrainedRun(run_dir, meta, model, run_fingerprint(run_dir))
+    return RunDir(run_dir).load()
 
 
 def now_utc() -> str:

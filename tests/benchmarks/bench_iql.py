@@ -23,19 +23,15 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from datatools.dataset import Dataset  # noqa: E402
+from planner.iql.batches import ImageBatches  # noqa: E402
 from planner.iql.config import IQLConfig, cpu_preset, paper_preset  # noqa: E402
 from planner.iql.frames_cache import cache_dir, frames_for  # noqa: E402
+from planner.iql.learner import IQLLearner  # noqa: E402
 from planner.iql.networks import build_model  # noqa: E402
+from planner.iql.prefetch import Prefetcher  # noqa: E402
 from planner.iql.run import load_run  # noqa: E402
 from planner.iql.sampler import GoalSampler, TrajectoryData  # noqa: E402
-from planner.iql.train import (  # noqa: E402
-    ImageBatches,
-    IQLLearner,
-    Prefetcher,
-    crop_features,
-    read_rewards,
-    train,
-)
+from planner.iql.train import crop_features, read_rewards, train  # noqa: E402
 
 
 def toy_dataset(root: Path, frames: int) -> tuple[Dataset, list[str]]:

@@ -161,7 +161,7 @@ def run_result(run_dir: Path) -> Any:
     def digest() -> Any:
         import torch
 
-        from planner.iql.run import load_run, read_run_meta
+        from planner.iql.run import RunDir, load_run
 
         torch.set_num_threads(1)
         run = load_run(run_dir)
@@ -169,8 +169,8 @@ def run_result(run_dir: Path) -> Any:
         h = hashlib.sha256()
         for k in sorted(state):
             h.update(k.encode() + state[k].detach().cpu().numpy().tobytes())
-        meta = read_run_meta(run_dir)
-        return h.hexdigest(), meta["step"], meta["status"]
+        meta = RunDir(run_dir).meta
+        return h.hexdigest(), meta.step, meta.status
 
     return in_child(digest)
 

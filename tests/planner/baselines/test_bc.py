@@ -13,7 +13,7 @@ from planner.baselines.bc import BC_HEAD, bc_loss, top_trajectories
 from planner.baselines.train import train_baseline
 from planner.cli import main
 from planner.iql.errors import RunError
-from planner.iql.run import load_run, read_run_meta
+from planner.iql.run import RunDir, load_run
 from planner.iql.sampler import GoalSampler, TrajectoryData
 from tests.planner.iql.test_train_run import TINY, tiny_config
 from tests.planner.iql.toy_data import make_dataset, write_reward
@@ -83,7 +83,7 @@ def test_train_method_bc_and_fbc_write_runs_that_load_run_opens(dataset, tmp_pat
     fbc = json.loads((tmp_path / "fbc" / "run.json").read_text())
     assert fbc["filter"]["kept_trajectories"] == 2 and fbc["filter"]["total_trajectories"] == 4
     assert fbc["filter"]["aggregate"].startswith("mean per-step reward")
-    assert read_run_meta(tmp_path / "bc")["head_names"] == [BC_HEAD]
+    assert RunDir(tmp_path / "bc").meta.head_names == [BC_HEAD]
     # BC: every reward runs its one actor; fBC refuses a reward it was not filtered by.
     bc, f = load_run(tmp_path / "bc"), load_run(tmp_path / "fbc")
     x = np.zeros((1, bc.config.feature_dim), np.float32)
@@ -105,14 +105,14 @@ def test_iql_runs_stay_version_1_with_a_method(dataset, tmp_path: Path) -> None:
     meta.update(method="bc")  # a baseline claiming version 1 is refused, not misread
     (out / "run.json").write_text(json.dumps(meta))
     with pytest.raises(RunError, match="not a version 1 run"):
-        read_run_meta(out)
+        _ = RunDir(out).meta
 
 
 def test_baseline_training_resumes_to_the_same_weights(dataset, tmp_path: Path) -> None:
     cfg = tiny_config(steps=20)
     whole = train_baseline(dataset.path, "bc", [], tmp_path / "whole", cfg)
     part = train_baseline(dataset.path, "bc", [], tmp_path / "part", cfg, stop_after=10)
-    assert read_run_meta(part)["status"] == "training"
+    assert RunDir(part).status() == "training"
     train_baseline(dataset.path, "bc", [], tmp_path / "part", cfg, resume=True)
     a, b = load_run(whole).model.state_dict(), load_run(part).model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 import torch
 
+from planner.iql.batches import VectorBatches
 from planner.iql.config import IQLConfig
+from planner.iql.learner import IQLLearner
 from planner.iql.networks import build_model
 from planner.iql.sampler import GoalSampler, TrajectoryData
-from planner.iql.train import IQLLearner, VectorBatches
 
 CHAIN = 10
 

@@ -186,7 +186,7 @@ def test_frozen_encoder_trains_new_heads_only(dataset, tmp_path: Path) -> None:
     base = train(dataset.path, ["grass"], tmp_path / "base", tiny_config(steps=10))
     new = train(dataset.path, ["sunny"], tmp_path / "new", tiny_config(steps=10, feature_crops=2), encoder_from=base)
     src, dst = load_run(base), load_run(new)
-    assert dst.reward_names == ["sunny"] and dst.meta["encoder_from"]["fingerprint"] == src.fingerprint
+    assert dst.reward_names == ["sunny"] and dst.meta.encoder_from.fingerprint == src.fingerprint
     enc_src = src.model.encoder.state_dict()
     enc_dst = dst.model.encoder.state_dict()
     assert all(torch.equal(enc_src[k], enc_dst[k]) for k in enc_src)
