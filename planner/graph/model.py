@@ -1,6 +1,6 @@
 """What the graph needs from a trained run (the IQL/graph contract), and the edge-cost formulas.
 
-:class:`ValueModel` is the part of ``planner.iql.run.TrainedRun`` that the graph builder, the planner and
+:class:`ValueModel` is the part of ``planner.iql.trained.TrainedRun`` that the graph builder, the planner and
 the navigator call; anything with these members works (the tests use closed-form doubles).
 """
 

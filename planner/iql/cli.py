@@ -186,7 +186,7 @@ def _eval_values(args: argparse.Namespace) -> int:
     import json
 
     from datatools.dataset import Dataset
-    from planner.iql.evaluate import evaluate_values, format_report
+    from planner.iql.evaluate import ValueEvalConfig, evaluate_values, format_report
     from planner.iql.run import load_run
 
     rewards = None
@@ -197,13 +197,15 @@ def _eval_values(args: argparse.Namespace) -> int:
         Dataset(args.dataset),
         args.synth,
         rewards,
-        goals=args.goals,
-        starts_per_goal=args.starts_per_goal,
-        min_rho=args.min_rho,
-        max_rho=args.max_rho,
-        detour_pairs=args.detour_pairs,
-        detour_goals=args.detour_goals,
-        seed=args.seed,
+        ValueEvalConfig(
+            goals=args.goals,
+            starts_per_goal=args.starts_per_goal,
+            min_rho=args.min_rho,
+            max_rho=args.max_rho,
+            detour_pairs=args.detour_pairs,
+            detour_goals=args.detour_goals,
+            seed=args.seed,
+        ),
         progress=not args.json and sys.stderr.isatty(),
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))

@@ -42,8 +42,8 @@ from datatools.synth.errors import SynthInputError
 from planner.geometry import relative_goal
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
-from planner.iql.run import TrainedRun
 from planner.iql.sampler import DISTANCE_HEAD
+from planner.iql.trained import TrainedRun
 
 DETOUR_RATIO = 1.3
 ORACLE_REWARDS: dict[str, dict[str, float]] = {
@@ -261,29 +261,30 @@ def oracle_costs(
     return out
 
 
-def evaluate_values(
-    run: TrainedRun,
-    dataset: Dataset,
-    synth_dir: str | Path,
-    rewards: Mapping[str, str] | None = None,
-    *,
-    goals: int = 40,
-    starts_per_goal: int = 60,
-    min_rho: float = 1.0,
-    max_rho: float | None = None,
-    detour_pairs: int = 300,
-    detour_goals: int = 4000,
-    seed: int = 0,
-    progress: bool = False,
-) -> dict[str, Any]:
-    """The Spearman report of ``run`` on the held-out frames of ``dataset`` (see the module docstring).
+@dataclass(frozen=True)
+class ValueEvalConfig:
+    """How :func:`evaluate_values` draws its pairs."""
 
-    ``rewards`` maps a head name to an oracle reward name (``distance``, ``grass``, ``sunny``); by default
-    every head whose name is one of those.
-    """
-    synth_dir = Path(synth_dir)
+    goals: int = 40
+    """Goal frames of the random pairs."""
+    starts_per_goal: int = 60
+    """Start frames drawn per goal."""
+    min_rho: float = 1.0
+    """Smallest straight-line distance from a start to its goal (metres)."""
+    max_rho: float | None = None
+    """Largest such distance (metres); None: the run's 99th-percentile training ρ."""
+    detour_pairs: int = 300
+    """Size of the set of pairs whose true path detours (>= DETOUR_RATIO x the straight line)."""
+    detour_goals: int = 4000
+    """At most this many goals searched for them."""
+    seed: int = 0
+    """Seed of the random pairs (the detour set uses ``seed + 1``)."""
+
+
+def _oracle_rewards_for(run: TrainedRun, rewards: Mapping[str, str] | None) -> Mapping[str, str]:
+    """Head -> oracle reward name, checked; by default every head named like an oracle reward."""
     if rewards is None:
-        rewards = {h: h for h in run.head_names if h in ORACLE_REWARDS}
+        return {h: h for h in run.head_names if h in ORACLE_REWARDS}
     for head, oracle in rewards.items():
         if head not in run.head_names:
             raise RunError(f"no head {head!r}", path=run.run_dir, field="reward")
@@ -291,19 +292,92 @@ def evaluate_values(
             raise TrainingInputError(
                 f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(ORACLE_REWARDS)}"
             )
+    return rewards
+
+
+def _random_set_scores(
+    neg_v: np.ndarray, cost: np.ndarray, path_m: np.ndarray, pairs: Pairs, oracle: str, worlds: SynthWorlds
+) -> dict[str, Any]:
+    """Scores on the random pairs, their detour subset and the start-terrain reference."""
+    rho = pairs.rho
+    ok = np.isfinite(cost) & np.isfinite(path_m)
+    detour = ok & (path_m >= DETOUR_RATIO * rho)
+    reference = start_terrain_reference(pairs, ORACLE_REWARDS[oracle], worlds)
+    priced = ok.any() and np.ptp(reference[ok] / rho[ok]) > 0  # not where cost is uniform
+    reference_partial = partial_spearman(reference[ok], cost[ok], rho[ok]) if priced else float("nan")
+    return {
+        "pairs": int(ok.sum()),
+        "spearman_neg_v": spearman(neg_v[ok], cost[ok]),
+        "spearman_rho": spearman(rho[ok], cost[ok]),
+        "partial_spearman_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
+        "detour_pairs": int(detour.sum()),
+        "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
+        "detour_spearman_rho": spearman(rho[detour], cost[detour]),
+        "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
+        "start_terrain_partial_given_rho": reference_partial,
+    }
+
+
+def _detour_set_scores(
+    neg_v: np.ndarray, cost: np.ndarray, path_m: np.ndarray, pairs: Pairs, hfov_deg: float | None
+) -> dict[str, Any]:
+    """Scores on the detour set, and on its pairs whose goal is in view where the camera is known."""
+    rho = pairs.rho
+    ok = np.isfinite(cost) & np.isfinite(path_m)
+    out: dict[str, Any] = {
+        "detour_set_pairs": int(ok.sum()),
+        "detour_set_spearman_neg_v": spearman(neg_v[ok], cost[ok]),
+        "detour_set_spearman_rho": spearman(rho[ok], cost[ok]),
+        "detour_set_partial_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
+    }
+    if hfov_deg is not None:
+        seen = ok & goal_in_view(pairs.goal_vec, hfov_deg)
+        out.update(
+            {
+                "detour_set_in_view_pairs": int(seen.sum()),
+                "detour_set_in_view_spearman_neg_v": spearman(neg_v[seen], cost[seen]),
+                "detour_set_in_view_spearman_rho": spearman(rho[seen], cost[seen]),
+            }
+        )
+    return out
+
+
+def _neg_values(run: TrainedRun, features: np.ndarray, pairs: Pairs, head: str) -> np.ndarray:
+    """−V(s, g) of each pair under ``head``; ``features`` is row-aligned with ``pairs.start``."""
+    return -run.value(features, pairs.goal_vec, head) if len(pairs.start) else np.zeros(0)
+
+
+def evaluate_values(
+    run: TrainedRun,
+    dataset: Dataset,
+    synth_dir: str | Path,
+    rewards: Mapping[str, str] | None = None,
+    config: ValueEvalConfig | None = None,
+    *,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """The Spearman report of ``run`` on the held-out frames of ``dataset`` (see the module docstring).
+
+    ``rewards`` maps a head name to an oracle reward name (``distance``, ``grass``, ``sunny``); by default
+    every head whose name is one of those.
+    """
+    config = config if config is not None else ValueEvalConfig()
+    synth_dir = Path(synth_dir)
+    rewards = _oracle_rewards_for(run, rewards)
     gt = ground_truth_for(dataset, synth_dir)
-    max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
+    min_rho = config.min_rho
+    max_rho = float(config.max_rho if config.max_rho is not None else run.max_training_rho)
     limit = _search_limit(max_rho)
-    pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    pairs = sample_pairs(gt, config.goals, config.starts_per_goal, min_rho, max_rho, config.seed)
     worlds = SynthWorlds(synth_dir)
     detour_set, searched = sample_detour_pairs(
         synth_dir,
         gt,
-        detour_pairs,
+        config.detour_pairs,
         min_rho,
         max_rho,
-        max_goals=detour_goals,
-        seed=seed + 1,
+        max_goals=config.detour_goals,
+        seed=config.seed + 1,
         progress=progress,
         worlds=worlds,
     )
@@ -319,57 +393,25 @@ def evaluate_values(
         "heads": {},
     }
     sets = {"random": pairs, "detour": detour_set}
-    scored: dict[str, dict[str, np.ndarray]] = {}
-    for name, ps in sets.items():
-        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit, worlds=worlds)
-        scored[name] = {"distance": dist, "path_m": dist * _nominal_step()}
+    distance = {
+        name: oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit, worlds=worlds)
+        for name, ps in sets.items()
+    }
+    features = {
+        name: feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0] for name, ps in sets.items()
+    }
     for head, oracle in rewards.items():
         out: dict[str, Any] = {"oracle": oracle}
         for name, ps in sets.items():
-            cost = scored[name]["distance"] if oracle == "distance" else None
-            if cost is None:
+            cost = distance[name]
+            if oracle != "distance":
                 cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit, worlds=worlds)
-            path_m = scored[name]["path_m"]
-            ok = np.isfinite(cost) & np.isfinite(path_m)
-            f = feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0]
-            neg_v = -run.value(f, ps.goal_vec, head) if len(ps.start) else np.zeros(0)
-            rho = ps.rho
+            path_m = distance[name] * _nominal_step()
+            neg_v = _neg_values(run, features[name], ps, head)
             if name == "random":
-                detour = ok & (path_m >= DETOUR_RATIO * rho)
-                reference = start_terrain_reference(ps, ORACLE_REWARDS[oracle], worlds)
-                priced = ok.any() and np.ptp(reference[ok] / rho[ok]) > 0  # not where cost is uniform
-                reference_partial = partial_spearman(reference[ok], cost[ok], rho[ok]) if priced else float("nan")
-                out.update(
-                    {
-                        "pairs": int(ok.sum()),
-                        "spearman_neg_v": spearman(neg_v[ok], cost[ok]),
-                        "spearman_rho": spearman(rho[ok], cost[ok]),
-                        "partial_spearman_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
-                        "detour_pairs": int(detour.sum()),
-                        "detour_spearman_neg_v": spearman(neg_v[detour], cost[detour]),
-                        "detour_spearman_rho": spearman(rho[detour], cost[detour]),
-                        "within_rho_bins_spearman": within_bins_spearman(neg_v[ok], cost[ok], rho[ok]),
-                        "start_terrain_partial_given_rho": reference_partial,
-                    }
-                )
+                out.update(_random_set_scores(neg_v, cost, path_m, ps, oracle, worlds))
             else:
-                out.update(
-                    {
-                        "detour_set_pairs": int(ok.sum()),
-                        "detour_set_spearman_neg_v": spearman(neg_v[ok], cost[ok]),
-                        "detour_set_spearman_rho": spearman(rho[ok], cost[ok]),
-                        "detour_set_partial_given_rho": partial_spearman(neg_v[ok], cost[ok], rho[ok]),
-                    }
-                )
-                if worlds.hfov_deg is not None:
-                    seen = ok & goal_in_view(ps.goal_vec, worlds.hfov_deg)
-                    out.update(
-                        {
-                            "detour_set_in_view_pairs": int(seen.sum()),
-                            "detour_set_in_view_spearman_neg_v": spearman(neg_v[seen], cost[seen]),
-                            "detour_set_in_view_spearman_rho": spearman(rho[seen], cost[seen]),
-                        }
-                    )
+                out.update(_detour_set_scores(neg_v, cost, path_m, ps, worlds.hfov_deg))
         report["heads"][head] = out
     report["distance_head_is"] = DISTANCE_HEAD
     return report

@@ -4,7 +4,7 @@ The file is ``(N, h, w, 3)`` uint8 in **RGB** order (the order ReViND's networks
 fingerprint, the size and the decoding recipe; it lives in ``DATASET/.cache/`` or in ``$REVIND_CACHE``.
 It is written once, atomically (temporary sibling, then rename), and reused by every later run and by the
 graph builder for node images. :func:`decode_frame` is the one decoding recipe, shared with
-:meth:`planner.iql.run.TrainedRun.preprocess`. The cache is built on the training machine with threads
+:meth:`planner.iql.trained.TrainedRun.preprocess`. The cache is built on the training machine with threads
 (it has no ``--engine ray``): ``python tests/benchmarks/bench_ray.py`` measures Ray tasks against it.
 """
 

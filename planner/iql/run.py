@@ -1,4 +1,4 @@
-"""A run directory, and the Python API that loads one and evaluates its heads.
+"""A run directory: ``run.json``, the checkpoint, and loading a run for evaluation.
 
 ``RUN_DIR/``::
 
@@ -9,18 +9,13 @@
 
 :class:`RunDir` owns the directory: its paths, ``run.json`` as a checked :class:`RunMeta` (with typed links to
 the dataset it was trained on and the run whose encoder it reuses) and ``checkpoint.pt``.
-:func:`load_run` returns a :class:`TrainedRun`. Its evaluations take row-aligned ``features`` (from
-:meth:`TrainedRun.encode`, computed once per frame) and ``goals`` (``[sin φ, cos φ, ρ]`` from
-:func:`planner.geometry.relative_goal`), so a graph builder evaluates many pairs of the same frames at the
-cost of the small heads only. ``policy(..., reward=None)`` uses the distance head's actor (every head has
-its own actor).
+:func:`load_run` returns a :class:`planner.iql.trained.TrainedRun`, the run's heads ready to evaluate.
 
 ``method`` is ``iql`` (value, Q and actor heads per reward plus the distance head) or a baseline of
 :mod:`planner.baselines` (``bc``, ``fbc``: an encoder and actors only). Version rule: version 1 runs are
 IQL runs (a missing ``method`` means ``iql``) and IQL runs are still written as version 1, which readers
 of version 1 open unchanged; baseline runs are version 2, so a reader that predates them refuses them by
-their version instead of misreading their weights. A baseline's :meth:`TrainedRun.policy` works like an
-IQL run's; its value methods raise :class:`RunError`.
+their version instead of misreading their weights.
 """
 
 from __future__ import annotations
@@ -33,19 +28,18 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import torch
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
-from datatools.dataset import Dataset
-from planner.geometry import steps_from_value
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError
-from planner.iql.frames_cache import decode_frames, resize_bgr
-from planner.iql.networks import IQLModel, build_model
-from planner.iql.sampler import DISTANCE_HEAD
+from planner.iql.networks import build_model
+from planner.iql.trained import TrainedRun
+
+if TYPE_CHECKING:
+    from datatools.dataset import Dataset
 
 RUN_FORMAT = "revind-iql-run"
 RUN_VERSION = 1
@@ -58,7 +52,6 @@ METHODS = (IQL_METHOD, "bc", "fbc")
 RUN_FILE = "run.json"
 CHECKPOINT_FILE = "checkpoint.pt"
 METRICS_FILE = "metrics.csv"
-EVAL_CHUNK = 65536
 _REQUIRED = (
     "created_at",
     "status",
@@ -100,6 +93,26 @@ class DatasetLink:
 
     def to_json(self) -> dict[str, Any]:
         return {"path": self.path, "fingerprint": self.fingerprint, "num_frames": self.num_frames, "name": self.name}
+
+
+@dataclass(frozen=True)
+class RewardSetLink:
+    """A reward set a run was trained on: its record in ``run.json`` (the set's ``spec``, ``params``,
+    ``key``, ``created_at``, ``labels`` at training time)."""
+
+    name: str
+    record: dict[str, Any]
+
+    @property
+    def key(self) -> str | None:
+        """The set's key (its parameters and frames) when the run was trained."""
+        return self.record.get("key")
+
+    def is_fresh(self, dataset: Dataset) -> bool:
+        """Whether ``dataset`` still holds this reward set with the same key (not recomputed since)."""
+        if self.name not in dataset.column_set_names("rewards"):
+            return False
+        return dataset.column_set_meta("rewards", self.name).get("key") == self.key
 
 
 @dataclass(frozen=True)
@@ -148,6 +161,11 @@ class RunMeta:
     @property
     def config(self) -> IQLConfig:
         return IQLConfig.from_json(self.config_json)
+
+    @property
+    def reward_sets(self) -> list[RewardSetLink]:
+        """Typed links to the reward sets the run was trained on."""
+        return [RewardSetLink(name, record) for name, record in self.rewards.items()]
 
     @property
     def is_baseline(self) -> bool:
@@ -277,8 +295,9 @@ class RunDir:
         return self.meta.status if self.exists() else None
 
     def is_fresh(self, dataset: Dataset) -> bool:
-        """Whether ``dataset`` holds the frames this run was trained on."""
-        return self.meta.dataset.is_fresh(dataset)
+        """Whether ``dataset`` holds the frames this run was trained on and its reward sets unchanged."""
+        meta = self.meta
+        return meta.dataset.is_fresh(dataset) and all(link.is_fresh(dataset) for link in meta.reward_sets)
 
     def write_meta(self, meta: RunMeta) -> None:
         atomic_write_json(self.meta_path, meta.to_json())
@@ -292,7 +311,7 @@ class RunDir:
         remove it). Returns (the run.json of a resumed run or None, the reward names)."""
         if resume:
             meta = self.meta
-            if not self.is_fresh(dataset):
+            if not meta.dataset.is_fresh(dataset):
                 raise RunError(
                     "was trained on other frames (dataset fingerprint differs)",
                     path=self.path,
@@ -352,129 +371,6 @@ class RunDir:
 
 def _torch_state(data: bytes) -> dict[str, Any]:
     return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-
-
-class TrainedRun:
-    """A trained run, ready to evaluate (CPU, no gradients)."""
-
-    def __init__(self, directory: RunDir, model: IQLModel, fingerprint: str) -> None:
-        meta = directory.meta
-        self.directory = directory
-        self.run_dir = directory.path
-        self.meta = meta
-        self.config = meta.config
-        self.reward_names: list[str] = list(meta.reward_names)
-        self.head_names: list[str] = list(meta.head_names)
-        self.gamma = float(self.config.gamma)
-        self.dataset_fingerprint: str = meta.dataset.fingerprint
-        self.fingerprint = fingerprint
-        self.max_training_rho = meta.max_training_rho
-        self.image_size: tuple[int, int] = self.config.image_size
-        self.step = meta.step
-        self.method: str = meta.method
-        self.model = model.eval()
-
-    @property
-    def has_values(self) -> bool:
-        """Whether the run has value and Q heads (IQL runs do; baselines have actors only)."""
-        return self.method == IQL_METHOD
-
-    # -- frames
-    def preprocess(self, jpegs: Sequence[bytes]) -> np.ndarray:
-        """JPEG bytes -> uint8 RGB ``(N, h, w, 3)``, exactly as training decoded its frames."""
-        return decode_frames(list(jpegs), self.image_size)
-
-    def preprocess_bgr(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Decoded BGR images (any size, e.g. from the simulator) -> uint8 RGB ``(N, h, w, 3)``."""
-        w, h = self.image_size
-        out = np.empty((len(images), h, w, 3), dtype=np.uint8)
-        for i, img in enumerate(images):
-            out[i] = resize_bgr(img, self.image_size)
-        return out
-
-    @torch.no_grad()
-    def encode(self, frames: np.ndarray, batch_size: int = 512) -> np.ndarray:
-        """Encoder features ``(N, feature_dim)`` float32 of uint8 frames ``(N, h, w, 3)``."""
-        frames = np.asarray(frames)
-        w, h = self.image_size
-        if frames.ndim != 4 or frames.shape[1:] != (h, w, 3):
-            raise RunError(
-                f"frames must be (N, {h}, {w}, 3) uint8, got {frames.shape}",
-                path=self.run_dir,
-                hint="use run.preprocess() first",
-            )
-        out = np.empty((len(frames), self.config.feature_dim), dtype=np.float32)
-        for i in range(0, len(frames), batch_size):
-            chunk = torch.from_numpy(np.array(frames[i : i + batch_size], dtype=np.uint8))  # a writable copy
-            out[i : i + len(chunk)] = self.model.encoder(chunk).numpy()
-        return out
-
-    # -- heads
-    def _value_head(self, name: str) -> Any:
-        if not self.has_values:
-            raise RunError(
-                f"a {self.method} run has policies only, no value heads",
-                path=self.run_dir,
-                field="method",
-                hint="values, step estimates and graphs need an IQL run (`revind train --method iql`)",
-            )
-        return self._head(name)
-
-    def policy_head(self, reward: str | None) -> str:
-        """The head whose actor :meth:`policy` runs under ``reward``.
-
-        IQL: the reward's head (None = the distance head). BC has one actor and no reward: every reward
-        runs it. fBC: its one filtered reward (None runs it too); another reward is refused.
-        """
-        if self.method == IQL_METHOD:
-            return reward or DISTANCE_HEAD
-        if self.method == "bc" or reward is None or reward == DISTANCE_HEAD:
-            return self.head_names[0]
-        return reward
-
-    def _head(self, name: str) -> Any:
-        if name not in self.model.heads:
-            raise RunError(
-                f"no head for reward {name!r} (have: {', '.join(self.reward_names) or 'none'})",
-                path=self.run_dir,
-                field="reward",
-                hint="train it with `revind train --reward NAME` or `--encoder-from`"
-                if self.method == IQL_METHOD
-                else f"a {self.method} run is filtered by one reward: train one per reward",
-            )
-        return self.model.heads[name]
-
-    @torch.no_grad()
-    def _rows(self, fn: Any, *arrays: np.ndarray) -> np.ndarray:
-        n = len(arrays[0])
-        if any(len(a) != n for a in arrays):
-            raise ValueError("features, goals (and actions) must have the same number of rows")
-        outs = []
-        for i in range(0, max(n, 1), EVAL_CHUNK):
-            parts = [torch.from_numpy(np.ascontiguousarray(a[i : i + EVAL_CHUNK], dtype=np.float32)) for a in arrays]
-            outs.append(fn(torch.cat(parts, 1)).numpy())
-        return np.concatenate(outs) if outs else np.zeros((0,), np.float32)
-
-    def value(self, features: np.ndarray, goals: np.ndarray, reward: str) -> np.ndarray:
-        """V(s, g) ``(N,)`` under the named reward."""
-        return self._rows(self._value_head(reward).v, features, goals)
-
-    def distance_value(self, features: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """V of the distance head (reward −1 per step): ``-(1-γ^d)/(1-γ)`` for d steps."""
-        return self.value(features, goals, DISTANCE_HEAD)
-
-    def steps(self, features: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """Step estimate ``d = ln(1 + (1-γ)V_dist) / ln γ`` (finite, ≥ 0)."""
-        return steps_from_value(self.distance_value(features, goals), self.gamma)
-
-    def q_value(self, features: np.ndarray, goals: np.ndarray, actions: np.ndarray, reward: str) -> np.ndarray:
-        """min(Q₁, Q₂)(s, a, g) ``(N,)``; actions are the 5 waypoints (x, y) in the robot frame, (N, 10)."""
-        head = self._value_head(reward)
-        return self._rows(lambda x: torch.minimum(*head.q(x)), features, goals, actions)
-
-    def policy(self, features: np.ndarray, goals: np.ndarray, reward: str | None = None) -> np.ndarray:
-        """The actor's mean action ``(N, 10)``; which actor: :meth:`policy_head`."""
-        return self._rows(self._head(self.policy_head(reward)).actor, features, goals)
 
 
 def load_run(run_dir: str | Path) -> TrainedRun:

@@ -25,8 +25,9 @@ from planner.iql.frames_cache import cache_dir, frames_for
 from planner.iql.learner import IQLLearner
 from planner.iql.loop import train_in
 from planner.iql.networks import build_model
-from planner.iql.run import IQL_METHOD, DatasetLink, EncoderLink, RunDir, RunMeta, TrainedRun, load_run, now_utc
+from planner.iql.run import IQL_METHOD, DatasetLink, EncoderLink, RunDir, RunMeta, load_run, now_utc
 from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, TrajectoryData, random_crop
+from planner.iql.trained import TrainedRun
 
 
 def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

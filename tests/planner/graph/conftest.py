@@ -112,7 +112,7 @@ def _is_green(jpeg_bytes: bytes) -> bool:
 
 
 class ClosedFormRun:
-    """Double of ``planner.iql.run.TrainedRun`` with closed-form heads (see the module docstring)."""
+    """Double of ``planner.iql.trained.TrainedRun`` with closed-form heads (see the module docstring)."""
 
     reward_names = ["grass"]
     gamma = 0.99

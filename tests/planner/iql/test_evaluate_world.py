@@ -12,7 +12,7 @@ import pytest
 
 from datatools.dataset import Dataset
 from datatools.synth.world import GRASS, PAVEMENT, World
-from planner.iql.evaluate import evaluate_values, format_report, goal_in_view
+from planner.iql.evaluate import ValueEvalConfig, evaluate_values, format_report, goal_in_view
 from planner.iql.run import load_run
 from planner.iql.train import train
 from tests.planner.iql.test_train_run import tiny_config
@@ -88,11 +88,7 @@ def test_evaluation_reports_every_statistic(synth_like, tmp_path: Path) -> None:
         ds,
         synth,
         {"grass": "grass", "distance": "distance"},
-        goals=15,
-        starts_per_goal=20,
-        min_rho=1.0,
-        max_rho=8.0,
-        detour_pairs=60,
+        ValueEvalConfig(goals=15, starts_per_goal=20, min_rho=1.0, max_rho=8.0, detour_pairs=60),
     )
     assert report["pairs"] >= 200 and set(report["heads"]) == {"grass", "distance"}
     dist = report["heads"]["distance"]
