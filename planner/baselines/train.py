@@ -20,7 +20,7 @@ from planner.iql.config import IQLConfig
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
 from planner.iql.loop import train_in
-from planner.iql.run import DatasetLink, RunDir, RunMeta, now_utc
+from planner.iql.run import RunDir, RunMeta
 from planner.iql.sampler import GoalSampler, TrajectoryData
 from planner.iql.train import read_rewards
 
@@ -54,20 +54,15 @@ def _baseline_meta(
     filter_info: dict[str, Any] | None,
     sampler: GoalSampler,
 ) -> RunMeta:
-    return RunMeta(
-        method=method,
-        created_at=now_utc(),
-        status="training",
-        step=0,
-        config_json=config.to_json(),
+    return RunMeta.new(
+        method,
+        config,
+        dataset,
         reward_names=rewards,
         head_names=[head],
         rewards=specs,
-        filter=filter_info,
-        dataset=DatasetLink.of(dataset),
         max_training_rho=sampler.goal_distance_percentile(99.0, seed=config.seed),
-        encoder_from=None,
-        image_size=list(config.image_size),
+        filter=filter_info,
         notes={"actor_loss": "-E[log pi(a | s, g)] on relabelled goals; the actor trains the encoder"},
     )
 

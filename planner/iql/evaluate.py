@@ -10,8 +10,8 @@ Per reward, against the oracle's optimal cost-to-go on the true raster (``datato
 * Spearman of −V and of ρ alone (the straight-line baseline) with the oracle cost;
 * partial Spearman of −V controlling for ρ (ranks, then the partial correlation);
 * both Spearmans on "detour" pairs, whose oracle distance path is ≥ 1.3x the straight line: those
-  among the random pairs, and a set of its own (within ``max_rho`` such pairs are rare — ~1% even
-  among exploration frames beside obstacles — so goals are searched until enough are found);
+  among the random pairs, and a set of its own (within ``max_rho`` such pairs are rare, so goals are
+  searched until enough are found; the report gives how many were searched);
 * within ρ bins, the rank correlation of −V with the oracle cost (does it rank the costlier routes
   higher at equal distance?), averaged over bins weighted by their pair counts;
 * a reference for the partial Spearman: ρ priced at the per-step cost of the start's own cell
@@ -21,7 +21,7 @@ Per reward, against the oracle's optimal cost-to-go on the true raster (``datato
 On the detour set the report also gives the partial Spearman given ρ and, where ``synth.json`` records
 the camera, both Spearmans on the pairs whose goal lies inside the start frame's field of view: V sees
 only the image ahead and the goal vector, so an obstacle between a start and a goal behind it is not in
-its input (on the synthetic worlds about two thirds of detour pairs are like that).
+its input.
 """
 
 from __future__ import annotations

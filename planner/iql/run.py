@@ -154,6 +154,39 @@ class RunMeta:
     """Sentences stating conventions (``target_network``, ``awr_convention``, ``actor_loss``) and any other
     recorded key, kept in their order."""
 
+    @classmethod
+    def new(
+        cls,
+        method: str,
+        config: IQLConfig,
+        dataset: Dataset,
+        *,
+        reward_names: list[str],
+        head_names: list[str],
+        rewards: dict[str, dict[str, Any]],
+        max_training_rho: float,
+        encoder_from: EncoderLink | None = None,
+        filter: dict[str, Any] | None = None,  # noqa: A002 - the run.json field
+        notes: dict[str, Any],
+    ) -> RunMeta:
+        """The run.json of a run that starts training now, at step 0."""
+        return cls(
+            method=method,
+            created_at=_now_utc(),
+            status="training",
+            step=0,
+            config_json=config.to_json(),
+            reward_names=reward_names,
+            head_names=head_names,
+            rewards=rewards,
+            dataset=DatasetLink.of(dataset),
+            max_training_rho=max_training_rho,
+            encoder_from=encoder_from,
+            image_size=list(config.image_size),
+            filter=filter,
+            notes=notes,
+        )
+
     @property
     def version(self) -> int:
         return run_version(self.method)
@@ -378,5 +411,5 @@ def load_run(run_dir: str | Path) -> TrainedRun:
     return RunDir(run_dir).load()
 
 
-def now_utc() -> str:
+def _now_utc() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())

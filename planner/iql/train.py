@@ -25,7 +25,7 @@ from planner.iql.frames_cache import cache_dir, frames_for
 from planner.iql.learner import IQLLearner
 from planner.iql.loop import train_in
 from planner.iql.networks import build_model
-from planner.iql.run import IQL_METHOD, DatasetLink, EncoderLink, RunDir, RunMeta, load_run, now_utc
+from planner.iql.run import IQL_METHOD, EncoderLink, RunDir, RunMeta, load_run
 from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, TrajectoryData, random_crop
 from planner.iql.trained import TrainedRun
 
@@ -94,19 +94,15 @@ def _iql_meta(
     sampler: GoalSampler,
     source: TrainedRun | None,
 ) -> RunMeta:
-    return RunMeta(
-        method=IQL_METHOD,
-        created_at=now_utc(),
-        status="training",
-        step=0,
-        config_json=config.to_json(),
+    return RunMeta.new(
+        IQL_METHOD,
+        config,
+        dataset,
         reward_names=list(rewards),
         head_names=sampler.head_names,
         rewards=specs,
-        dataset=DatasetLink.of(dataset),
         max_training_rho=sampler.goal_distance_percentile(99.0, seed=config.seed),
         encoder_from=None if source is None else EncoderLink(str(source.run_dir.resolve()), source.fingerprint),
-        image_size=list(config.image_size),
         notes={
             "target_network": "Polyak copy of each head's twin Q on the current encoder's features",
             "awr_convention": "weight = min(exp(beta * (Q - V)), awr_weight_cap)",
