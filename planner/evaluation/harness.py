@@ -163,7 +163,7 @@ def ensure_baselines(
                     field="dataset.path",
                     hint="pass the baseline runs (--bc, --fbc REWARD=RUN) or restore the dataset",
                 )
-            if Dataset(dataset).fingerprint != iql_run.dataset_fingerprint:
+            if not iql_run.meta.dataset.is_fresh(Dataset(dataset)):
                 raise EvaluationError(
                     "is not the dataset the IQL run was trained on (fingerprint differs)",
                     path=dataset,
