@@ -1,8 +1,8 @@
 """Command-line commands of datatools: ``convert recon|bag|gnm``, ``export gnm``, ``info``, ``synth``.
 
-Each package registers its own subcommands with an ``add_commands(subparsers)`` function; the ``revind``
-entry point (:mod:`planner.cli`) assembles them. Handlers take the parsed arguments and return an exit
-code; user errors are raised as :class:`~datatools.errors.RevindError` and printed as one line.
+:func:`register` adds them to ``revind`` (see :mod:`datatools.commandline`). Handlers take the parsed
+arguments and return an exit code; user errors are raised as :class:`~datatools.errors.RevindError` and
+printed as one line. Modules a command needs are imported when it runs.
 """
 
 from __future__ import annotations
@@ -14,12 +14,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from datatools.bags import cli as bags_cli
-from datatools.dataset import Dataset
+from datatools.commandline import CommandGroup, command_group
 from datatools.engines import add_engine_arguments, engine_from_args
-from datatools.errors import DatasetError
-from datatools.gnm import cli as gnm_cli
-from datatools.synth import cli as synth_cli
 
 
 def bundled_recon_sample() -> Path:
@@ -27,11 +23,35 @@ def bundled_recon_sample() -> Path:
     return Path(str(resources.files("datatools") / "data" / "recon_sample"))
 
 
-def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """Register ``convert`` (returning its subparsers, so other converters can join) and ``info``."""
-    convert = sub.add_parser("convert", help="convert recorded drives into a dataset")
-    convert_sub = convert.add_subparsers(dest="converter", metavar="{recon,bag,gnm}", required=True)
-    recon = convert_sub.add_parser("recon", help="RECON HDF5 files or folders of them")
+def register(commands: CommandGroup) -> None:
+    """``convert``, ``info``, ``synth`` and ``export``."""
+    commands.add_command("convert", help="convert recorded drives into a dataset", configure=_configure_convert)
+    commands.add_command("info", help="counts, columns, labels and rewards of a dataset", configure=_configure_info)
+    from datatools.synth import cli as synth_cli
+
+    synth_cli.register(commands)
+    commands.add_command(
+        "export", help="write a dataset in another project's training layout", configure=_configure_export
+    )
+
+
+def _configure_convert(parser: argparse.ArgumentParser) -> None:
+    from datatools.bags import cli as bags_cli
+    from datatools.gnm import cli as gnm_cli
+
+    converters = command_group(parser, dest="converter", title="converters")
+    converters.add_command("recon", help="RECON HDF5 files or folders of them", configure=_configure_recon)
+    bags_cli.register_convert(converters)
+    gnm_cli.register_convert(converters)
+
+
+def _configure_export(parser: argparse.ArgumentParser) -> None:
+    from datatools.gnm import cli as gnm_cli
+
+    gnm_cli.register_export(command_group(parser, dest="exporter", title="layouts"))
+
+
+def _configure_recon(recon: argparse.ArgumentParser) -> None:
     recon.add_argument("sources", nargs="+", metavar="SRC", help=".hdf5 files or folders (searched recursively)")
     recon.add_argument("-o", "--output", required=True, metavar="DATASET")
     recon.add_argument("--camera", choices=["left", "right"], default="left")
@@ -42,19 +62,13 @@ def add_commands(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     recon.add_argument("--json", action="store_true", help="print the report as JSON")
     add_engine_arguments(recon)
     recon.set_defaults(func=_convert_recon)
-    # -- other converters register here (one line each: module.add_parser(convert_sub))
-    bags_cli.add_parser(convert_sub)
-    gnm_cli.add_convert_parser(convert_sub)
 
-    info = sub.add_parser("info", help="counts, columns, labels and rewards of a dataset")
+
+def _configure_info(info: argparse.ArgumentParser) -> None:
     info.add_argument("dataset", metavar="DATASET")
     info.add_argument("--json", action="store_true")
     info.add_argument("--check", action="store_true", help="validate the whole dataset; exit 1 on problems")
     info.set_defaults(func=_info)
-    # -- other datatools commands register here (one line each: module.add_parser(sub))
-    synth_cli.add_synth_parser(sub)
-    gnm_cli.add_export_parser(sub)
-    return convert_sub
 
 
 def _convert_recon(args: argparse.Namespace) -> int:
@@ -81,6 +95,8 @@ def skip_reason(source: str, reason: str) -> str:
 
 def world_frame_report(output: str | Path) -> dict[str, Any]:
     """Heading coverage of a written dataset and, per trajectory that lacks a heading somewhere, why."""
+    from datatools.dataset import Dataset
+
     wf = Dataset(output).meta.world_frame
     return {
         "heading_coverage": wf.get("heading_coverage", 0.0),
@@ -184,6 +200,9 @@ def format_info(info: dict[str, Any]) -> str:
 
 
 def _info(args: argparse.Namespace) -> int:
+    from datatools.dataset import Dataset
+    from datatools.errors import DatasetError
+
     ds = Dataset(args.dataset)
     problems = ds.check() if args.check else None
     if problems:

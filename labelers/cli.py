@@ -6,24 +6,82 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from datatools.dataset import Dataset
+from datatools.commandline import (
+    CommandGroup,
+    add_config_flags,
+    command_group,
+    config_from_args,
+    given_config_fields,
+    size_wh,
+)
 from datatools.engines import add_engine_arguments, engine_from_args
-from labelers.engine import RunResult
 from labelers.errors import LabelInputError
 
+if TYPE_CHECKING:
+    from datatools.dataset import Dataset
+    from labelers.engine import RunResult
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    label = sub.add_parser("label", help="label frames: HSV thresholds, manual labels, a learned classifier")
-    label_sub = label.add_subparsers(dest="labeler", metavar="LABELER", required=True)
-    _add_hsv(label_sub)
-    _add_manual(label_sub)
-    _add_classifier(label_sub)
-    _add_export_tasks(label_sub)
-    _add_suggest(label_sub)
-    _add_report(label_sub)
-    _add_reward(sub)
+
+def register(commands: CommandGroup) -> None:
+    """``label`` (its labelers and tools) and ``reward``."""
+    commands.add_command(
+        "label", help="label frames: HSV thresholds, manual labels, a learned classifier", configure=_configure_label
+    )
+    commands.add_command(
+        "reward",
+        help="per-step reward r(s) < 0 from label sets: an inline expression or a TOML spec",
+        description="SPEC: an expression over label sets by name, e.g. '-1 + 0.75*grass', or a TOML file with "
+        "expression, description and a [fill] table. A spec whose reward can reach >= 0 is refused; NaN labels "
+        "need a fill.",
+        configure=_configure_reward,
+    )
+
+
+def _configure_label(parser: argparse.ArgumentParser) -> None:
+    labelers = command_group(parser, dest="labeler", title="labelers")
+    labelers.add_command(
+        "hsv",
+        help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
+        description="Label each frame 1 when more than FRACTION of the region's pixels are within the HSV "
+        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
+        configure=_configure_hsv,
+    )
+    labelers.add_command(
+        "manual",
+        help="labels a person made: interval CSV, per-frame CSV or Label Studio JSON export",
+        description="FILE: traj_id,start_step,end_step,value (steps inclusive) | traj_id,step,value | a Label "
+        "Studio JSON / JSON-MIN export of tasks from `revind label export-tasks`. Values in [0, 1]; frames the file "
+        "does not mention stay NaN.",
+        configure=_configure_manual,
+    )
+    labelers.add_command(
+        "classifier",
+        help="train a small CNN on the frames a label set has labelled; label every frame",
+        description="Trains on the labelled frames of --train-on (trajectory split for held-out accuracy/F1, "
+        "stored in meta.json) and writes value = probability and confidence for every frame. The set keeps "
+        "its weights (classifier.pt) and training frame list (training_frames.csv); --from re-scores this "
+        "dataset with another set's weights, unchanged.",
+        configure=_configure_classifier,
+    )
+    labelers.add_command(
+        "export-tasks",
+        help="write frames and a Label Studio import file so a person can label them",
+        description="SELECTION (comma-separated union): all | TRAJ | TRAJ:START-END | every:N | random:N[:SEED] | "
+        "@FILE.csv (traj_id,step columns, e.g. from `revind label suggest`).",
+        configure=_configure_export_tasks,
+    )
+    labelers.add_command(
+        "suggest",
+        help="rank unlabelled frames whose labels would help the classifier most (uncertainty)",
+        configure=_configure_suggest,
+    )
+    labelers.add_command(
+        "report",
+        help="coverage and class balance of every label set; accuracy against ground truth if given",
+        configure=_configure_report,
+    )
 
 
 def _common(p: argparse.ArgumentParser, *, workers_default: str = "all cores") -> None:
@@ -37,40 +95,19 @@ def _common(p: argparse.ArgumentParser, *, workers_default: str = "all cores") -
 # ------------------------------------------------------------------------------------------------ hsv
 
 
-def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
-    p = label_sub.add_parser(
-        "hsv",
-        help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
-        description="Label each frame 1 when more than FRACTION of the region's pixels are within the HSV "
-        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
-    )
+def _configure_hsv(p: argparse.ArgumentParser) -> None:
+    from datatools.images import INTERPOLATIONS
+    from labelers.hsv import DECODE_MODES, OUTPUTS, HsvConfig
+
     _common(p)
     p.add_argument("--preset", choices=["grass", "sunny"], default=None, help="start from a ReViND preset")
-    p.add_argument("--lower", type=_triple, default=None, metavar="H,S,V", help="inclusive lower HSV bound")
-    p.add_argument("--upper", type=_triple, default=None, metavar="H,S,V", help="inclusive upper HSV bound")
-    p.add_argument(
-        "--region",
-        type=_floats(4),
-        default=None,
-        metavar="TOP,BOTTOM,LEFT,RIGHT",
-        help="region as fractions of the image (default 0.6667,1,0.3333,0.6667)",
-    )
-    p.add_argument("--fraction", type=float, default=None, help="label 1 above this in-range fraction (default 1/3)")
-    p.add_argument("--size", type=_size, default=None, metavar="WxH", help="working size (default 64x48)")
-    p.add_argument(
-        "--interpolation",
-        choices=["area", "linear", "nearest", "cubic"],
-        default=None,
-        help="resize interpolation (default area)",
-    )
-    p.add_argument(
-        "--decode",
-        choices=["auto", "full", "reduced"],
-        default=None,
-        help="JPEG decoding: auto (reduced, full near the threshold; default), full, reduced",
-    )
-    p.add_argument(
-        "--output", choices=["binary", "fraction"], default=None, help="write 0/1 (default) or the in-range fraction"
+    add_config_flags(
+        p,
+        HsvConfig,
+        types={"lower": _triple, "upper": _triple, "region": _floats(4), "size": size_wh},
+        metavars={"lower": "H,S,V", "upper": "H,S,V", "region": "TOP,BOTTOM,LEFT,RIGHT", "size": "WxH"},
+        choices={"interpolation": INTERPOLATIONS, "decode": DECODE_MODES, "output": OUTPUTS},
+        title="detector (default: the preset's)",
     )
     add_engine_arguments(p)
     p.set_defaults(func=_hsv)
@@ -79,25 +116,15 @@ def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
 def _hsv(args: argparse.Namespace) -> int:
     from labelers import hsv
 
-    overrides: dict[str, Any] = {
-        "lower": args.lower,
-        "upper": args.upper,
-        "region": args.region,
-        "fraction": args.fraction,
-        "size": args.size,
-        "interpolation": args.interpolation,
-        "decode": args.decode,
-        "output": args.output,
-    }
+    overrides = given_config_fields(hsv.HsvConfig, args)
     if args.preset is None:
-        if args.lower is None or args.upper is None:
+        if "lower" not in overrides or "upper" not in overrides:
             raise LabelInputError("give --preset, or both --lower and --upper", field="preset")
-        changes = {k: v for k, v in overrides.items() if v is not None}
-        config = hsv.HsvConfig(**changes).validate()
+        config = hsv.HsvConfig(**overrides).validate()
     else:
         config = hsv.preset(args.preset, **overrides)
     engine = engine_from_args(args)
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     result = hsv.run_hsv(
         ds, args.name, config, workers=args.workers, force=args.force, progress=_tty(args), engine=engine
     )
@@ -107,14 +134,7 @@ def _hsv(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------- manual
 
 
-def _add_manual(label_sub: argparse._SubParsersAction) -> None:
-    p = label_sub.add_parser(
-        "manual",
-        help="labels a person made: interval CSV, per-frame CSV or Label Studio JSON export",
-        description="FILE: traj_id,start_step,end_step,value (steps inclusive) | traj_id,step,value | a Label "
-        "Studio JSON / JSON-MIN export of tasks from `revind label export-tasks`. Values in [0, 1]; frames the file "
-        "does not mention stay NaN.",
-    )
+def _configure_manual(p: argparse.ArgumentParser) -> None:
     _common(p, workers_default="1")
     p.add_argument("--from", dest="source", required=True, metavar="FILE")
     p.set_defaults(func=_manual)
@@ -123,7 +143,7 @@ def _add_manual(label_sub: argparse._SubParsersAction) -> None:
 def _manual(args: argparse.Namespace) -> int:
     from labelers.manual import run_manual
 
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     result = run_manual(ds, args.name, args.source, workers=args.workers or 1, force=args.force, progress=_tty(args))
     return _print_result(result, ds, args.json)
 
@@ -131,18 +151,9 @@ def _manual(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------- classifier
 
 
-def _add_classifier(label_sub: argparse._SubParsersAction) -> None:
+def _configure_classifier(p: argparse.ArgumentParser) -> None:
     from labelers.classifier import ClassifierConfig
 
-    d = ClassifierConfig()
-    p = label_sub.add_parser(
-        "classifier",
-        help="train a small CNN on the frames a label set has labelled; label every frame",
-        description="Trains on the labelled frames of --train-on (trajectory split for held-out accuracy/F1, "
-        "stored in meta.json) and writes value = probability and confidence for every frame. The set keeps "
-        "its weights (classifier.pt) and training frame list (training_frames.csv); --from re-scores this "
-        "dataset with another set's weights, unchanged.",
-    )
     _common(p)
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--train-on", metavar="LABEL", help="label set whose labelled frames train it")
@@ -152,14 +163,7 @@ def _add_classifier(label_sub: argparse._SubParsersAction) -> None:
         metavar="LABELSET",
         help="a classifier label set folder (DATASET/labels/NAME) whose weights label this dataset",
     )
-    p.add_argument("--epochs", type=int, default=d.epochs)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--holdout", type=float, default=d.holdout, help="fraction of labelled trajectories held out")
-    p.add_argument("--size", type=_size, default=d.size, metavar="WxH", help="working size (default 64x48)")
-    p.add_argument("--no-augment", action="store_true", help="no flips or brightness jitter")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads for training")
+    add_config_flags(p, ClassifierConfig, types={"size": size_wh}, metavars={"size": "WxH"}, title="training")
     add_engine_arguments(p)
     p.set_defaults(func=_classifier)
 
@@ -168,23 +172,14 @@ def _classifier(args: argparse.Namespace) -> int:
     from labelers.classifier import ClassifierConfig, run_classifier, run_classifier_from
 
     if args.weights_from:
-        ds = Dataset(args.dataset)
+        ds = _dataset(args)
         result = run_classifier_from(
             ds, args.name, args.weights_from, workers=args.workers, force=args.force, progress=_tty(args)
         )
         return _print_result(result, ds, args.json)
-    config = ClassifierConfig(
-        size=args.size,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        holdout=args.holdout,
-        augment=not args.no_augment,
-        seed=args.seed,
-        threads=args.threads,
-    )
+    config = config_from_args(ClassifierConfig, args)
     engine = engine_from_args(args)
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     result = run_classifier(
         ds,
         args.name,
@@ -201,13 +196,7 @@ def _classifier(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------ export / suggest
 
 
-def _add_export_tasks(label_sub: argparse._SubParsersAction) -> None:
-    p = label_sub.add_parser(
-        "export-tasks",
-        help="write frames and a Label Studio import file so a person can label them",
-        description="SELECTION (comma-separated union): all | TRAJ | TRAJ:START-END | every:N | random:N[:SEED] | "
-        "@FILE.csv (traj_id,step columns, e.g. from `revind label suggest`).",
-    )
+def _configure_export_tasks(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET")
     p.add_argument("--name", required=True, help="the label a person will give (shown in the task)")
     p.add_argument("-o", "--output", required=True, metavar="DIR")
@@ -232,7 +221,7 @@ def _export_tasks(args: argparse.Namespace) -> int:
     from labelers.frames import FrameIndex, select_frames
     from labelers.label_studio import export_tasks
 
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     rows = select_frames(FrameIndex.of(ds), args.frames)
     predictions = None
     if args.predictions:
@@ -252,11 +241,7 @@ def _export_tasks(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_suggest(label_sub: argparse._SubParsersAction) -> None:
-    p = label_sub.add_parser(
-        "suggest",
-        help="rank unlabelled frames whose labels would help the classifier most (uncertainty)",
-    )
+def _configure_suggest(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET")
     p.add_argument("--name", required=True, help="a classifier's label set")
     p.add_argument("-k", type=int, default=50, help="how many frames")
@@ -273,7 +258,7 @@ def _suggest(args: argparse.Namespace) -> int:
     from datatools.atomic import atomic_write_bytes
     from labelers.label_studio import export_tasks, suggest, suggestions_csv
 
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     picks = suggest(ds, args.name, args.k, min_gap=args.min_gap)
     text = suggestions_csv(picks)
     if args.output:
@@ -299,11 +284,7 @@ def _suggest(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------- report
 
 
-def _add_report(label_sub: argparse._SubParsersAction) -> None:
-    p = label_sub.add_parser(
-        "report",
-        help="coverage and class balance of every label set; accuracy against ground truth if given",
-    )
+def _configure_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET")
     p.add_argument(
         "--truth",
@@ -331,7 +312,7 @@ def _report(args: argparse.Namespace) -> int:
         if not sep or not label or not column:
             raise LabelInputError(f"--compare {item!r} is not LABEL=COLUMN", field="compare")
         compare.setdefault(label, []).append(column)
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     report = label_report(ds, truth=args.truth, compare=compare)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
@@ -340,14 +321,7 @@ def _report(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------- reward
 
 
-def _add_reward(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "reward",
-        help="per-step reward r(s) < 0 from label sets: an inline expression or a TOML spec",
-        description="SPEC: an expression over label sets by name, e.g. '-1 + 0.75*grass', or a TOML file with "
-        "expression, description and a [fill] table. A spec whose reward can reach >= 0 is refused; NaN labels "
-        "need a fill.",
-    )
+def _configure_reward(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET")
     p.add_argument("--name", required=True, help="name of the reward set (rewards/NAME/)")
     p.add_argument("--spec", required=True, metavar="SPEC")
@@ -369,12 +343,18 @@ def _reward(args: argparse.Namespace) -> int:
     from labelers.specs import parse_fill_options, parse_spec
 
     spec = parse_spec(args.spec, fill=parse_fill_options(args.fill))
-    ds = Dataset(args.dataset)
+    ds = _dataset(args)
     result = run_reward(ds, args.name, spec, workers=args.workers or 1, force=args.force, progress=_tty(args))
     return _print_result(result, ds, args.json)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+
+
+def _dataset(args: argparse.Namespace) -> Dataset:
+    from datatools.dataset import Dataset
+
+    return Dataset(args.dataset)
 
 
 def _tty(args: argparse.Namespace) -> bool:
@@ -447,10 +427,3 @@ def _floats(n: int) -> Any:
         return values
 
     return parse
-
-
-def _size(text: str) -> tuple[int, int]:
-    w, sep, h = text.lower().partition("x")
-    if not sep or not w.isdigit() or not h.isdigit():
-        raise argparse.ArgumentTypeError(f"{text!r} is not WxH, e.g. 64x48")
-    return int(w), int(h)

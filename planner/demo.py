@@ -63,25 +63,13 @@ SETTINGS = {
 }
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    demo = sub.add_parser("demo", help="run the main job end to end on the embedded default")
-    demo.add_argument("-o", "--output", default=None, metavar="DIR", help="where to write (default: a temp dir)")
-    demo.add_argument("--preset", choices=sorted(SETTINGS), default="demo", help="demo (default) or tiny (tests)")
-    demo.add_argument("--steps", type=int, default=None, help="IQL updates (default: the cpu preset's)")
-    demo.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    demo.add_argument("--fresh", action="store_true", help="redo every stage even if its output exists")
-    demo.add_argument("--recon-only", action="store_true", help="only convert and describe the bundled RECON sample")
-    demo.add_argument("--json", action="store_true", help="print the route table as JSON")
-    demo.set_defaults(func=run_demo)
-
-
 def _stage(name: str, started: float) -> None:
     print(f"[{time.perf_counter() - started:6.1f} s] {name}", file=sys.stderr, flush=True)
 
 
 def _cli(argv: list[str]) -> Any:
     """Run one ``revind`` subcommand in-process (the same parser and handler as the command line)."""
-    from planner.cli import build_parser
+    from revind.cli import build_parser
 
     args = build_parser().parse_args(argv)
     return args.func(args)

@@ -81,7 +81,7 @@ class Outcome:
 
 
 PRELOAD = (
-    "planner.cli",
+    "revind.cli",
     "datatools.recon",
     "datatools.bags.convert",
     "labelers.manual",
@@ -97,7 +97,7 @@ def preload() -> None:
 
     for name in PRELOAD:
         importlib.import_module(name)
-    from planner.cli import build_parser
+    from revind.cli import build_parser
 
     build_parser()  # imports every command's module
 
@@ -105,7 +105,7 @@ def preload() -> None:
 def run_cli(argv: list[str], workdir: Path, timeout: float = 60.0) -> Outcome:
     """``revind ARGV`` in a forked child (this process has imported the CLI); killed after ``timeout``."""
     preload()
-    from planner.cli import main
+    from revind.cli import main
 
     out, err = workdir / "stdout.txt", workdir / "stderr.txt"
     sys.stdout.flush()

@@ -6,19 +6,38 @@ import argparse
 import json
 import sys
 
-from datatools.bags.sync import SyncConfig
-from datatools.bags.topics import PROFILES, ROLES
+from datatools.commandline import CommandGroup, add_config_flags, config_from_args
 from datatools.engines import add_engine_arguments, engine_from_args
 
-_DEFAULTS = SyncConfig()
+SYNC_FLAGS = {
+    "rate_hz": ["--rate"],
+    "spacing_m": ["--spacing"],
+    "tolerance_s": ["--tolerance"],
+    "gps_tolerance_s": ["--gps-tolerance"],
+    "cmd_timeout_s": ["--cmd-timeout"],
+    "max_gap_s": ["--max-gap"],
+    "split_on_stop_s": ["--split-on-stop"],
+    "stop_speed_mps": ["--stop-speed"],
+    "max_frames": ["--max-segment-frames"],
+    "min_frames": ["--min-segment-frames"],
+}
+"""The short flags ``convert bag`` has always had for the synchronisation fields."""
 
 
-def add_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = convert_sub.add_parser(
+def register_convert(converters: CommandGroup) -> None:
+    """``convert bag``."""
+    converters.add_command(
         "bag",
         help="ROS1 .bag, ROS2 bag folders, .db3, .mcap",
         description="Convert ROS1/ROS2 bags and MCAP files into a dataset (one trajectory per bag segment).",
+        configure=_configure,
     )
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    from datatools.bags.sync import SyncConfig
+    from datatools.bags.topics import PROFILES, ROLES
+
     p.add_argument("sources", nargs="+", metavar="SRC", help=".bag/.db3/.mcap files, rosbag2 folders, folders of them")
     p.add_argument("-o", "--output", required=True, metavar="DATASET")
     p.add_argument("--profile", choices=sorted(PROFILES), default="generic", help="topic names of a known dataset")
@@ -37,19 +56,7 @@ def add_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentPars
         metavar="PARENT,CHILD",
         help="the transform that is the pose when the pose source is /tf (default odom,base_link)",
     )
-    p.add_argument("--rate", type=float, default=_DEFAULTS.rate_hz, help="frames per second (0: every image)")
-    p.add_argument("--spacing", type=float, default=None, metavar="METRES", help="select by distance travelled")
     p.add_argument("--clock", choices=["header", "log"], default="header", help="header stamps or recording time")
-    p.add_argument("--tolerance", type=float, default=_DEFAULTS.tolerance_s, help="odometry/IMU match window (s)")
-    p.add_argument("--gps-tolerance", type=float, default=_DEFAULTS.gps_tolerance_s, help="GPS match window (s)")
-    p.add_argument("--cmd-timeout", type=float, default=_DEFAULTS.cmd_timeout_s, help="commands lapse after (s)")
-    p.add_argument("--max-gap", type=float, default=_DEFAULTS.max_gap_s, help="split on recording gaps over (s)")
-    p.add_argument("--split-on-stop", type=float, default=None, metavar="SECONDS", help="split on stops over (s)")
-    p.add_argument("--stop-speed", type=float, default=_DEFAULTS.stop_speed_mps, help="stopped below (m/s)")
-    p.add_argument(
-        "--max-segment-frames", type=int, default=_DEFAULTS.max_frames, help="cut trajectories after (bounds memory)"
-    )
-    p.add_argument("--min-segment-frames", type=int, default=_DEFAULTS.min_frames, help="drop shorter trajectories")
     p.add_argument("--jpeg-quality", type=int, default=90, help="for raw and PNG images (JPEG passes through)")
     p.add_argument("--workers", type=int, default=1, help="processes over independent bags")
     p.add_argument(
@@ -59,27 +66,18 @@ def add_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
     p.add_argument("--name", default=None, help="dataset name (default: the output folder's name)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    add_config_flags(p, SyncConfig, aliases=SYNC_FLAGS, title="synchronisation and splitting")
     add_engine_arguments(p)
     p.set_defaults(func=_convert_bag)
-    return p
 
 
 def _convert_bag(args: argparse.Namespace) -> int:
     from datatools.bags.convert import BagOptions, convert_bags
+    from datatools.bags.sync import SyncConfig
+    from datatools.bags.topics import ROLES
     from datatools.cli import print_conversion_report, skip_reason, world_frame_report
 
-    sync = SyncConfig(
-        rate_hz=args.rate,
-        spacing_m=args.spacing,
-        tolerance_s=args.tolerance,
-        gps_tolerance_s=args.gps_tolerance,
-        cmd_timeout_s=args.cmd_timeout,
-        max_gap_s=args.max_gap,
-        split_on_stop_s=args.split_on_stop,
-        stop_speed_mps=args.stop_speed,
-        max_frames=args.max_segment_frames,
-        min_frames=args.min_segment_frames,
-    )
+    sync = config_from_args(SyncConfig, args)
     topics = {r: getattr(args, f"{r}_topic") for r in ROLES if getattr(args, f"{r}_topic") is not None}
     options = BagOptions(
         sync=sync,

@@ -5,16 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
 
-from datatools.gnm.export import DEFAULT_MIN_LENGTH, ExportConfig, ExportReport, parse_image_size
-from datatools.gnm.importer import DEFAULT_RATE_HZ
+from datatools.commandline import CommandGroup, add_config_flags, config_from_args
+
+if TYPE_CHECKING:
+    from datatools.gnm.export import ExportReport
 
 
-def add_export_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``export`` with its one format, ``gnm``."""
-    export = sub.add_parser("export", help="write a dataset in another project's training layout")
-    export_sub = export.add_subparsers(dest="exporter", metavar="{gnm}", required=True)
-    p = export_sub.add_parser(
+def register_export(exporters: CommandGroup) -> None:
+    """``export gnm``."""
+    exporters.add_command(
         "gnm",
         help="GNM/ViNT/NoMaD (visualnav-transformer) training layout",
         description=(
@@ -22,44 +23,37 @@ def add_export_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
             "for visualnav-transformer's train.py; --where keeps only the stretches where a label/reward "
             "condition holds."
         ),
+        configure=_configure_export,
     )
-    p.add_argument("dataset", metavar="DATASET")
-    p.add_argument("-o", "--output", required=True, metavar="DIR")
-    p.add_argument("--name", default=None, help="dataset name in their config (default: the dataset's name)")
-    p.add_argument(
-        "--where",
-        default=None,
-        metavar="EXPR",
-        help='keep frames where EXPR holds, e.g. "grass > 0.5" or "reward.grass > -0.5"',
-    )
-    p.add_argument("--image-size", default="160x120", metavar="WxH", help="output size, or 'native' (default 160x120)")
-    p.add_argument("--split", type=float, default=0.8, help="fraction of trajectories in train (default 0.8)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the train/test split (default 0)")
-    p.add_argument(
-        "--min-length",
-        type=int,
-        default=DEFAULT_MIN_LENGTH,
-        help=f"drop stretches shorter than this (default {DEFAULT_MIN_LENGTH}: context 5 + 1 + prediction 5 + "
-        "end_slack 3)",
-    )
-    p.add_argument("--jpeg-quality", type=int, default=95, help="for resized images (default 95)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.set_defaults(func=_export_gnm)
-    return p
 
 
-def add_convert_parser(convert_sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``convert gnm``."""
-    p = convert_sub.add_parser(
+def register_convert(converters: CommandGroup) -> None:
+    """``convert gnm``."""
+    converters.add_command(
         "gnm",
         help="GNM/ViNT/NoMaD data folders (trajectory folders of JPEGs and traj_data.pkl)",
         description=(
             "Convert a GNM-layout data folder (or a `revind export gnm` output) into a dataset: odometry "
             "poses and images; no GPS unless the folder carries revind's extras."
         ),
+        configure=_configure_convert,
     )
+
+
+def _configure_export(p: argparse.ArgumentParser) -> None:
+    from datatools.gnm.export import ExportConfig
+
+    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("-o", "--output", required=True, metavar="DIR")
+    p.add_argument("--image-size", default="160x120", metavar="WxH", help="output size, or 'native' (default 160x120)")
+    add_config_flags(p, ExportConfig, skip={"image_size"})
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_export_gnm)
+
+
+def _configure_convert(p: argparse.ArgumentParser) -> None:
+    from datatools.gnm.importer import DEFAULT_RATE_HZ
+
     p.add_argument("source", metavar="DIR")
     p.add_argument("-o", "--output", required=True, metavar="DATASET")
     p.add_argument(
@@ -74,7 +68,6 @@ def add_convert_parser(convert_sub: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--name", default=None, help="dataset name (default: the output folder's name)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_convert_gnm)
-    return p
 
 
 def format_export_report(report: ExportReport) -> str:
@@ -92,19 +85,9 @@ def format_export_report(report: ExportReport) -> str:
 
 
 def _export_gnm(args: argparse.Namespace) -> int:
-    from datatools.gnm.export import export_gnm
+    from datatools.gnm.export import ExportConfig, export_gnm, parse_image_size
 
-    config = ExportConfig(
-        name=args.name,
-        where=args.where,
-        image_size=parse_image_size(args.image_size),
-        split=args.split,
-        seed=args.seed,
-        min_length=args.min_length,
-        jpeg_quality=args.jpeg_quality,
-        workers=args.workers,
-        overwrite=args.overwrite,
-    )
+    config = config_from_args(ExportConfig, args, image_size=parse_image_size(args.image_size))
     report = export_gnm(args.dataset, args.output, config, progress=not args.json and sys.stderr.isatty())
     print(json.dumps(report.to_json(), indent=2) if args.json else format_export_report(report))
     return 0

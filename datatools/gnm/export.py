@@ -108,11 +108,15 @@ class ExportConfig:
     split: float = 0.8
     """Fraction of source trajectories in ``train``."""
     seed: int = 0
+    """Seed of the train/test split."""
     min_length: int = DEFAULT_MIN_LENGTH
+    """Drop stretches shorter than this (context 5 + 1 + prediction 5 + end_slack 3)."""
     jpeg_quality: int = 95
+    """JPEG quality of resized images."""
     workers: int | None = None
     """Processes writing trajectories (default: all cores)."""
     overwrite: bool = False
+    """Replace an existing output folder."""
 
 
 @dataclass(frozen=True)

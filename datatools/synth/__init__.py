@@ -14,18 +14,55 @@ The pieces, each in its own module:
   documented there), :mod:`~datatools.synth.presets` (bench / demo / tiny), :mod:`~datatools.synth.preview`.
 """
 
-from datatools.synth.camera import Camera, CameraConfig, Exposure
-from datatools.synth.oracle import (
-    DISTANCE_REWARD,
-    GRASS_REWARD,
-    SUNNY_REWARD,
-    cost_to_go,
-    optimal_path,
-    optimal_paths,
-    path_stats,
-)
-from datatools.synth.sim import Observation, SimEnv
-from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS = {
+    "Camera": "camera",
+    "CameraConfig": "camera",
+    "Exposure": "camera",
+    "DISTANCE_REWARD": "oracle",
+    "GRASS_REWARD": "oracle",
+    "SUNNY_REWARD": "oracle",
+    "cost_to_go": "oracle",
+    "optimal_path": "oracle",
+    "optimal_paths": "oracle",
+    "path_stats": "oracle",
+    "Observation": "sim",
+    "SimEnv": "sim",
+    "GRASS": "world",
+    "PARKING": "world",
+    "PAVEMENT": "world",
+    "TERRAIN_NAMES": "world",
+    "World": "world",
+    "WorldConfig": "world",
+}
+"""Names re-exported here, and their modules: imported on first use, so that a command that only needs
+one piece (``revind synth --help``) does not load the rasters, scipy and OpenCV."""
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'datatools.synth' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"datatools.synth.{module}"), name)
+
+
+if TYPE_CHECKING:
+    from datatools.synth.camera import Camera, CameraConfig, Exposure
+    from datatools.synth.oracle import (
+        DISTANCE_REWARD,
+        GRASS_REWARD,
+        SUNNY_REWARD,
+        cost_to_go,
+        optimal_path,
+        optimal_paths,
+        path_stats,
+    )
+    from datatools.synth.sim import Observation, SimEnv
+    from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
 
 __all__ = [
     "DISTANCE_REWARD",

@@ -6,21 +6,32 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from datatools.commandline import CommandGroup, add_config_flags, config_from_args
 from planner.evaluation.errors import EvaluationError
-from planner.evaluation.harness import PRESETS, Site, evaluate, with_overrides
-from planner.evaluation.methods import METHODS
+
+if TYPE_CHECKING:
+    from planner.evaluation.harness import Site
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+def register(commands: CommandGroup) -> None:
+    """``evaluate``."""
+    commands.add_command(
         "evaluate",
         help="the paper's Tables 1-3: the baselines and ReViND driven on the same pairs of held-out worlds",
         description="Drive BC, fBC, IQL (flat), ViNG (distance graph + BC), fBC + graph and ReViND on the same "
         "start/goal pairs of each held-out world, under each reward; baselines not given are trained on the IQL "
         "run's dataset with its preset sizes. Writes OUT/episodes.jsonl (one line per episode; a killed run "
         "resumes with the same command), OUT/tables.md and .json (with the paper's numbers) and OUT/episodes.rrd.",
+        configure=_configure,
     )
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    from planner.evaluation.harness import PRESETS, EvalSettings
+    from planner.evaluation.methods import METHODS
+
     p.add_argument("--from", dest="demo_dir", metavar="DEMO_DIR", help="a `revind demo -o DIR` output")
     p.add_argument("--graph", action="append", default=[], metavar="GRAPH_DIR", help="a held-out graph (repeatable)")
     p.add_argument("--world", action="append", default=[], metavar="WORLD", help="its world .npz (one per --graph)")
@@ -37,11 +48,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="evaluation directory (resumed if it exists)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="demo", help="sizes (default demo)")
-    p.add_argument("--pairs-per-bin", type=int, default=None, help="start/goal pairs per distance bin and world")
     p.add_argument("--method", action="append", default=None, choices=list(METHODS), help="methods (default all)")
     p.add_argument("--reward", action="append", default=None, help="rewards (default distance, grass, sunny)")
-    p.add_argument("--baseline-steps", type=int, default=None, help="updates of baselines trained here")
-    p.add_argument("--seed", type=int, default=None)
+    add_config_flags(
+        p, EvalSettings, base=PRESETS["demo"], skip={"methods", "rewards"}, title="sizes (default: the preset's)"
+    )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--json", action="store_true", help="print the tables as JSON")
@@ -49,6 +60,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def sites_from_args(args: argparse.Namespace) -> tuple[list[Site], Path | None]:
+    from planner.evaluation.harness import Site
+
     if args.demo_dir:
         from planner.evaluation.harness import demo_sites
 
@@ -68,17 +81,15 @@ def sites_from_args(args: argparse.Namespace) -> tuple[list[Site], Path | None]:
 def evaluate_command(args: argparse.Namespace) -> int:
     import torch
 
+    from planner.evaluation.harness import PRESETS, EvalSettings, evaluate
+
     torch.set_num_threads(max(1, args.threads))
     sites, run = sites_from_args(args)
     train_dataset = args.train or (str(Path(args.demo_dir) / "train") if args.demo_dir else None)
-    settings = with_overrides(
-        PRESETS[args.preset],
-        pairs_per_bin=args.pairs_per_bin,
-        methods=tuple(args.method) if args.method else None,
-        rewards=tuple(args.reward) if args.reward else None,
-        baseline_steps=args.baseline_steps,
-        seed=args.seed,
-    )
+    chosen = {"methods": tuple(args.method)} if args.method else {}
+    if args.reward:
+        chosen["rewards"] = tuple(args.reward)
+    settings = config_from_args(EvalSettings, args, base=PRESETS[args.preset], **chosen)
     given: dict[str, Path] = {}
     if args.bc:
         given["bc"] = Path(args.bc)

@@ -8,82 +8,95 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from datatools.commandline import CommandGroup, add_config_flags, command_group, config_from_args, lat_lon, name_value
 from datatools.threads import keeps_torch_threads
 from planner.graph.errors import GraphError, QueryError
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    graph = sub.add_parser("graph", help="topological graphs over a dataset of the target environment")
-    graph_sub = graph.add_subparsers(dest="graph_command", metavar="{build}", required=True)
-    build = graph_sub.add_parser("build", help="nodes, value-function edges, costs and pruning (Alg. 3)")
+def register(commands: CommandGroup) -> None:
+    """``graph build``, ``plan``, ``navigate`` and ``serve``."""
+    commands.add_command(
+        "graph", help="topological graphs over a dataset of the target environment", configure=_configure_graph
+    )
+    commands.add_command("plan", help="plan a route on a graph", configure=_configure_plan)
+    commands.add_command(
+        "navigate", help="closed-loop navigation (Alg. 2) in a held-out synthetic world", configure=_configure_navigate
+    )
+    commands.add_command(
+        "serve", help="HTTP planning service over graph directories (SIGHUP reloads them)", configure=_configure_serve
+    )
+
+
+GRAPH_FLAGS = {"spacing_m": ["--spacing"], "tau_steps": ["--tau"], "eta_m": ["--eta"], "gap_s": ["--gap"]}
+"""The short flags ``graph build`` has always had."""
+
+
+def _configure_graph(parser: argparse.ArgumentParser) -> None:
+    group = command_group(parser, dest="graph_command", title="graph commands")
+    group.add_command(
+        "build", help="nodes, value-function edges, costs and pruning (Alg. 3)", configure=_configure_build
+    )
+
+
+def _configure_build(build: argparse.ArgumentParser) -> None:
+    from planner.graph.build import GraphConfig
+    from planner.graph.model import EDGE_COST_MODES
+
     build.add_argument("dataset", metavar="DATASET", help="traversals of the target environment")
     build.add_argument("--run", required=True, metavar="RUN_DIR", help="trained run (revind train)")
     build.add_argument("--reward", nargs="+", default=None, metavar="NAME", help="rewards (default: all the run's)")
     build.add_argument("-o", "--output", required=True, metavar="GRAPH_DIR")
-    build.add_argument("--spacing", type=float, default=3.0, help="metres of travel between nodes (default 3)")
-    build.add_argument(
-        "--tau",
-        type=float,
-        default=50.0,
-        help="learned edge when d < tau steps (default 50; capped at the run's goal window)",
+    add_config_flags(
+        build,
+        GraphConfig,
+        aliases=GRAPH_FLAGS,
+        choices={"edge_cost": EDGE_COST_MODES},
+        skip={"batch_size"},
+        title="graph",
     )
-    build.add_argument("--eta", type=float, default=100.0, help="cap of the candidate radius, metres (default 100)")
-    build.add_argument("--gap", type=float, default=1.0, help="no temporal edge across a gap over this (s)")
-    build.add_argument("--edge-cost", choices=["undiscounted", "neg-v"], default="undiscounted")
-    build.add_argument("--no-prune", action="store_true", help="keep redundant edges")
     build.add_argument(
-        "--k-min", action="append", default=[], metavar="NAME=VALUE", help="per-step cost floor of a reward"
+        "--k-min",
+        action="append",
+        default=[],
+        type=name_value,
+        metavar="NAME=VALUE",
+        help="per-step cost floor of a reward",
     )
     build.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     build.add_argument("--overwrite", action="store_true")
     build.add_argument("--json", action="store_true", help="print the summary as JSON")
     build.set_defaults(func=_graph_build)
 
-    plan = sub.add_parser("plan", help="plan a route on a graph")
+
+def _configure_plan(plan: argparse.ArgumentParser) -> None:
+    from planner.graph.search import SearchConfig
+
     plan.add_argument("graph", metavar="GRAPH_DIR")
-    plan.add_argument("--start", required=True, type=_latlon, metavar="LAT,LON")
-    plan.add_argument("--goal", required=True, type=_latlon, metavar="LAT,LON")
+    plan.add_argument("--start", required=True, type=lat_lon, metavar="LAT,LON")
+    plan.add_argument("--goal", required=True, type=lat_lon, metavar="LAT,LON")
     plan.add_argument("--reward", default=None, help="which reward's graph (default: the first)")
     plan.add_argument("--heading", type=float, default=None, help="start heading, ENU radians (with --image)")
     plan.add_argument("--image", default=None, metavar="FILE", help="start camera image (JPEG): join by V")
-    plan.add_argument("--max-join", type=float, default=50.0, help="metres an endpoint may be from the graph")
+    add_config_flags(plan, SearchConfig, aliases={"max_join_m": ["--max-join"]})
     plan.add_argument("--json", action="store_true")
     plan.set_defaults(func=_plan)
 
-    nav = sub.add_parser("navigate", help="closed-loop navigation (Alg. 2) in a held-out synthetic world")
-    from planner.navigation.cli import add_arguments as nav_arguments
 
-    nav_arguments(nav)
+def _configure_navigate(nav: argparse.ArgumentParser) -> None:
+    from planner.navigation.cli import add_arguments
 
-    serve = sub.add_parser("serve", help="HTTP planning service over graph directories (SIGHUP reloads them)")
+    add_arguments(nav)
+
+
+def _configure_serve(serve: argparse.ArgumentParser) -> None:
+    from planner.graph.service import ServiceConfig
+
     serve.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--max-body-bytes", type=int, default=2 * 1024 * 1024, help="request size limit")
+    add_config_flags(serve, ServiceConfig, skip={"load_runs"}, aliases={"max_join_m": ["--max-join"]})
     serve.add_argument("--no-run", action="store_true", help="do not load the runs (GPS-only plans)")
     serve.set_defaults(func=_serve)
-
-
-def _latlon(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    try:
-        lat, lon = (float(p) for p in parts)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from err
-    return lat, lon
-
-
-def _k_min(items: list[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            out[name] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep or not name:
-            raise GraphError(f"expected NAME=VALUE, got {item!r}", field="--k-min")
-    return out
 
 
 @keeps_torch_threads
@@ -97,21 +110,14 @@ def _graph_build(args: argparse.Namespace) -> int:
         from datatools.errors import OutputExistsError
 
         raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
-    config = GraphConfig(
-        spacing_m=args.spacing,
-        tau_steps=args.tau,
-        eta_m=args.eta,
-        gap_s=args.gap,
-        edge_cost=args.edge_cost,
-        prune=not args.no_prune,
-    )
+    config = config_from_args(GraphConfig, args)
     from planner.navigation.cli import set_torch_threads
 
     set_torch_threads(args.threads)
     dataset = Dataset(args.dataset)
     model = load_run_dir(args.run)
     progress = sys.stderr.isatty() and not args.json
-    result = build_from_dataset(dataset, model, args.reward, config, _k_min(args.k_min), progress=progress)
+    result = build_from_dataset(dataset, model, args.reward, config, dict(args.k_min), progress=progress)
     write_graph(
         result,
         output,
@@ -171,7 +177,7 @@ def _plan(args: argparse.Namespace) -> int:
             raise QueryError("no such file", path=path, field="--image")
         image = path.read_bytes()
         model = load_model_for(graph)
-    planner = Planner(graph, model, SearchConfig(max_join_m=args.max_join))
+    planner = Planner(graph, model, config_from_args(SearchConfig, args))
     plan = planner.plan(args.start, args.goal, reward=args.reward, heading=args.heading, image=image)
     print(json.dumps(plan.to_json(), indent=2) if args.json else plan.describe())
     return 0
@@ -180,6 +186,6 @@ def _plan(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     from planner.graph.service import ServiceConfig, run_server
 
-    config = ServiceConfig(max_body_bytes=args.max_body_bytes, load_runs=not args.no_run)
+    config = config_from_args(ServiceConfig, args, load_runs=not args.no_run)
     run_server(args.graphs, host=args.host, port=args.port, config=config)
     return 0

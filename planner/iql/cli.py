@@ -4,44 +4,34 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
-import types
-import typing
-from typing import Any
 
+from datatools import commandline
+from datatools.commandline import CommandGroup, add_config_flags
 from planner.iql.config import PRESETS, IQLConfig, preset
 
-_SKIP = {"preset"}
-_SHORTCUTS = {"steps", "batch_size", "seed", "threads"}
 
-
-def _field_type(f: dataclasses.Field) -> Any:
-    hints = typing.get_type_hints(IQLConfig)
-    return hints[f.name]
-
-
-def _parser_for(tp: Any) -> Any:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin is tuple:
-        return lambda s: tuple(int(v) for v in s.split(","))
-    if origin in (typing.Union, types.UnionType):
-        inner = [a for a in args if a is not type(None)][0]
-        base = _parser_for(inner)
-        return lambda s: None if s.lower() == "none" else base(s)
-    return tp
-
-
-def add_commands(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+def register(commands: CommandGroup) -> None:
+    """``train`` and ``eval-values``."""
+    commands.add_command(
         "train",
         help="train goal-conditioned IQL value functions, one head per reward, plus the distance head",
         description="Train V(s,g), Q(s,a,g) and pi(a|s,g) per reward on a shared encoder; every run also "
         "trains the distance head (reward -1 per step). --method bc trains a goal-conditioned behaviour-cloning "
         "policy (no reward), --method fbc one on the trajectories in the top half by mean per-step reward of "
         "one --reward; both with the same sampler, encoder and preset sizes. Config fields default to the preset.",
+        configure=_configure_train,
     )
+    commands.add_command(
+        "eval-values",
+        help="rank correlation of -V with the oracle's true cost-to-go on a held-out synthetic world",
+        description="Spearman of -V (and of the straight-line distance, the baseline) against the synthetic "
+        "world's optimal cost-to-go, per head, on pairs of held-out frames within the run's training range.",
+        configure=_configure_eval_values,
+    )
+
+
+def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET")
     p.add_argument(
         "--reward", action="append", default=[], metavar="NAME", help="reward set (repeatable; fbc: exactly one)"
@@ -63,29 +53,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="train only the heads, on the frozen encoder of that run (cached crop features)",
     )
     p.add_argument("--no-progress", action="store_true")
-    for f in dataclasses.fields(IQLConfig):
-        if f.name in _SKIP:
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        p.add_argument(
-            flag,
-            dest=f"cfg_{f.name}",
-            type=_parser_for(_field_type(f)),
-            default=None,
-            metavar=f.name.upper(),
-            help=argparse.SUPPRESS if f.name not in _SHORTCUTS else None,
-        )
-    p.epilog = "other config fields: " + ", ".join(
-        "--" + f.name.replace("_", "-") for f in dataclasses.fields(IQLConfig) if f.name not in _SKIP | _SHORTCUTS
-    )
+    add_config_flags(p, IQLConfig, base=preset("cpu"), skip={"preset"}, title="config (default: the cpu preset's)")
     p.set_defaults(func=_train)
 
-    e = sub.add_parser(
-        "eval-values",
-        help="rank correlation of -V with the oracle's true cost-to-go on a held-out synthetic world",
-        description="Spearman of -V (and of the straight-line distance, the baseline) against the synthetic "
-        "world's optimal cost-to-go, per head, on pairs of held-out frames within the run's training range.",
-    )
+
+def _configure_eval_values(e: argparse.ArgumentParser) -> None:
     e.add_argument("run", metavar="RUN_DIR")
     e.add_argument("--dataset", required=True, metavar="DATASET", help="dataset converted from the held-out drives")
     e.add_argument("--synth", required=True, metavar="SYNTH_DIR", help="the `revind synth` output (ground truth)")
@@ -117,12 +89,7 @@ def config_from_args(args: argparse.Namespace) -> IQLConfig:
         config = IQLConfig.from_json(read_run_meta(args.output)["config"])
     else:
         config = preset(args.preset)
-    changes = {
-        f.name: getattr(args, f"cfg_{f.name}")
-        for f in dataclasses.fields(IQLConfig)
-        if f.name not in _SKIP and getattr(args, f"cfg_{f.name}", None) is not None
-    }
-    return config.replace(**changes)
+    return commandline.config_from_args(IQLConfig, args, base=config)
 
 
 def _train(args: argparse.Namespace) -> int:

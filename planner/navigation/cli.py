@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from datatools.commandline import add_config_flags, config_from_args, size_wh
 from datatools.threads import keeps_torch_threads
 from planner.graph.errors import GraphError
 from planner.graph.model import DISTANCE_GRAPH
@@ -61,9 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--render-size", default="160x120", help="camera image size WxH, as the recorded drives (default 160x120)"
+        "--render-size",
+        type=size_wh,
+        default=(160, 120),
+        metavar="WxH",
+        help="camera image size, as the recorded drives (default 160x120)",
     )
-    parser.add_argument("--goal-radius", type=float, default=NavConfig.goal_radius_m)
+    add_config_flags(parser, NavConfig, aliases={"goal_radius_m": ["--goal-radius"]}, title="navigator")
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (default 1: one frame at a time gains nothing from more)"
     )
@@ -80,14 +85,6 @@ def _bins(text: str) -> tuple[tuple[float, float], ...]:
     if len(edges) < 2 or edges != sorted(edges):
         raise GraphError(f"bin edges must be increasing, got {text!r}", field="--bins")
     return tuple(zip(edges[:-1], edges[1:], strict=True))
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError as err:
-        raise GraphError(f"expected WxH, got {text!r}", field="--render-size") from err
-    return w, h
 
 
 def run_episodes(
@@ -133,7 +130,7 @@ def navigate_command(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists():
         raise OutputExistsError("output exists", path=out, hint="choose another -o")
-    size = _size(args.render_size)
+    size = args.render_size
     bins = _bins(args.bins)
     set_torch_threads(args.threads)
     graph = load_graph(args.graph)
@@ -155,7 +152,7 @@ def navigate_command(args: argparse.Namespace) -> int:
         pairs,
         rewards,
         variants,
-        config=NavConfig(goal_radius_m=args.goal_radius),
+        config=config_from_args(NavConfig, args),
         image_size=size,
         seed=args.seed,
         node_truth=node_truth,

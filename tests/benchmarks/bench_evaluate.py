@@ -23,9 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from datatools.dataset import Dataset  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
-from planner.cli import build_parser  # noqa: E402
 from planner.demo import REWARD_SPECS  # noqa: E402
 from planner.evaluation.harness import PRESETS, Site, evaluate, with_overrides  # noqa: E402
+from revind.cli import build_parser  # noqa: E402
 
 
 def cli(argv: list[str]) -> Any:

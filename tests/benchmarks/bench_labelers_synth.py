@@ -30,12 +30,12 @@ sys.path.insert(0, str(REPO))
 
 from datatools.dataset import Dataset  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
-from datatools.synth.cli import main as revind_synth  # noqa: E402
 from labelers import hsv  # noqa: E402
 from labelers.classifier import ClassifierConfig, binary_metrics, run_classifier, split_trajectories  # noqa: E402
 from labelers.frames import FrameIndex  # noqa: E402
 from labelers.manual import run_manual  # noqa: E402
 from labelers.report import format_report, label_report, load_truth  # noqa: E402
+from revind.cli import main as revind  # noqa: E402
 
 
 def truth_column(columns: list[str], *words: str) -> str | None:
@@ -79,7 +79,7 @@ def main() -> None:
         argv = ["synth", str(out), "--preset", args.preset, "--workers", str(args.workers or 2)]
         if args.image_size:
             argv += ["--image-size", args.image_size]
-        if revind_synth(argv) != 0:
+        if revind(argv) != 0:
             raise SystemExit("revind synth failed")
         print(f"revind synth --preset {args.preset}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     ds_path = work / f"{out.name}_dataset"

@@ -1,6 +1,6 @@
 """Start-up time of the ``revind`` command beside a bare interpreter, in one run.
 
-Each command is started as a fresh process (``python -m planner.cli ...``, so the working tree's code is
+Each command is started as a fresh process (``python -m revind.cli ...``, so the working tree's code is
 what runs), the commands taking turns so that machine load falls on all of them alike; the figure is the
 median wall time over the repeats, and the ratio is against ``python -c pass`` measured the same way.
 The target: ``revind --help``, ``revind info --help`` and ``revind plan --help`` start in <= 0.5 s.
@@ -24,16 +24,16 @@ TARGET_S = 0.5
 HEAVY = ("torch", "rerun", "scipy", "cv2", "pyarrow", "h5py", "fastapi", "datatools.synth.world")
 COMMANDS: dict[str, list[str]] = {
     "python -c pass": ["-c", "pass"],
-    "revind --help": ["-m", "planner.cli", "--help"],
-    "revind info --help": ["-m", "planner.cli", "info", "--help"],
-    "revind plan --help": ["-m", "planner.cli", "plan", "--help"],
-    "import planner.cli": ["-c", "import planner.cli"],
+    "revind --help": ["-m", "revind", "--help"],
+    "revind info --help": ["-m", "revind", "info", "--help"],
+    "revind plan --help": ["-m", "revind", "plan", "--help"],
+    "import revind.cli": ["-c", "import revind.cli"],
 }
 RUN_CLI = """
 import runpy, sys
 sys.argv = ["revind", *{argv!r}]
 try:
-    runpy.run_module("planner.cli", run_name="__main__")
+    runpy.run_module("revind.cli", run_name="__main__")
 except SystemExit:
     pass
 """

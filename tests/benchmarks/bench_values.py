@@ -34,10 +34,10 @@ from datatools.atomic import atomic_write_json  # noqa: E402
 from datatools.dataset import Dataset  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
 from datatools.synth.build import drive_files  # noqa: E402
-from planner.cli import build_parser  # noqa: E402
 from planner.demo import REWARD_SPECS  # noqa: E402
 from planner.iql.evaluate import evaluate_values  # noqa: E402
 from planner.iql.run import load_run  # noqa: E402
+from revind.cli import build_parser  # noqa: E402
 
 DATASETS = {"train": ("train", "exploration"), "target": ("heldout", "traversal"), "hx": ("heldout", "exploration")}
 EVAL_SETS = ("target", "hx")

@@ -72,7 +72,7 @@ def _fork(target: Callable[[], Any], out: Path) -> int:
 
 def run_cli(argv: list[str], work: Path, kill_after: float | None = None) -> tuple[int | None, float]:
     """(exit code, or None when killed; seconds) of ``revind ARGV`` in a forked child."""
-    from planner.cli import main
+    from revind.cli import main
 
     t0 = time.monotonic()
     pid = _fork(lambda: int(main(argv) or 0), work / "cli.out")

@@ -9,7 +9,7 @@ import pytest
 
 from datatools.engines import RAY_INSTALL_HINT, EngineConfig, import_ray
 from datatools.errors import EngineError
-from planner.cli import main
+from revind.cli import main
 from tests.datatools.recon_files import SAMPLE_FILES
 from tests.labelers.helpers import grass_pattern_dataset
 

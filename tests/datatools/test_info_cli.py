@@ -11,7 +11,7 @@ from tests.datatools.recon_files import SAMPLE
 
 
 def _revind(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "revind", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_info_json_and_check(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ from datatools.bags.containers import open_recording
 from datatools.fusion import rigid_fit_2d
 from datatools.geo import latlon_to_en, wrap_angle
 from datatools.world_frame import trajectory_world_frame
-from planner.cli import main
+from revind.cli import main
 
 BAG = Path(__file__).resolve().parents[1] / "data" / "robot_localization" / "test1.bag"
 ODOM, FIX = "/husky_velocity_controller/odom", "/fix"

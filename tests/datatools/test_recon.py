@@ -20,9 +20,7 @@ from tests.datatools.recon_files import SAMPLE, SAMPLE_FILES, write_recon_file
 
 
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300
-    )
+    return subprocess.run([sys.executable, "-m", "revind", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
 @pytest.fixture(scope="module")
@@ -193,7 +191,7 @@ def test_sigkill_leaves_nothing_and_rerun_works(tmp_path: Path) -> None:
         write_recon_file(src / f"t{i:03d}_r01.hdf5", 60, seed=i)
     out = tmp_path / "ds"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "planner.cli", "convert", "recon", str(src), "-o", str(out), "--workers", "1"],
+        [sys.executable, "-m", "revind", "convert", "recon", str(src), "-o", str(out), "--workers", "1"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,

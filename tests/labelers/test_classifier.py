@@ -26,7 +26,7 @@ from labelers.classifier import (
 )
 from labelers.errors import ClassifierError, LabelSetError
 from labelers.label_studio import export_tasks, suggest
-from planner.cli import main
+from revind.cli import main
 from tests.labelers.helpers import grass_pattern_dataset, make_dataset
 
 FAST = ClassifierConfig(epochs=6, batch_size=32, threads=1, min_labelled=10)

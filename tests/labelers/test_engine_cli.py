@@ -17,7 +17,7 @@ import pytest
 
 from datatools.dataset import Dataset
 from labelers import hsv
-from planner.cli import main
+from revind.cli import main
 from tests.labelers.helpers import grass_pattern_dataset
 
 REPO = Path(__file__).resolve().parents[2]

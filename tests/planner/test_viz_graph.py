@@ -32,7 +32,6 @@ from datatools.viz import (
     view_recording,
     web_viewer_url,
 )
-from planner.cli import main
 from planner.viz import (
     EDGE_COLORMAP_START,
     GRAPH_VIEW_SCALE,
@@ -42,6 +41,7 @@ from planner.viz import (
     edge_colors,
     log_graphs,
 )
+from revind.cli import main
 
 SIZE_M = 40.0
 CELL_M = 0.25

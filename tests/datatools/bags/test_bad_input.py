@@ -12,10 +12,10 @@ import pytest
 
 from datatools.bags.convert import BagOptions, convert_bags
 from datatools.dataset import Dataset
-from planner.cli import main
+from revind.cli import main
 from tests.datatools.bags.bagfiles import IMAGE_TOPIC, Drive, Msg, bag_path, make_drive, sample_jpeg, write_bag
 
-ENTRY = "import sys; from planner.cli import main; sys.exit(main(sys.argv[1:]))"
+ENTRY = "import sys; from revind.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
 def run(argv: list[str], capsys) -> tuple[int, str, str]:

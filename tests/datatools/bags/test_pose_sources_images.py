@@ -9,7 +9,7 @@ import pytest
 from datatools.bags.convert import convert_bags
 from datatools.bags.errors import BagError, TopicError
 from datatools.dataset import Dataset
-from planner.cli import main
+from revind.cli import main
 from tests.datatools.bags.bagfiles import (
     IMAGE_TOPIC,
     ODOM_TOPIC,

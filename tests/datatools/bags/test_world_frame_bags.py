@@ -10,7 +10,7 @@ from datatools.bags.convert import BagOptions, convert_bags
 from datatools.bags.sync import SyncConfig
 from datatools.dataset import Dataset
 from datatools.geo import latlon_to_en, wrap_angle
-from planner.cli import main
+from revind.cli import main
 from tests.datatools.bags.bagfiles import bag_path, make_drive, write_bag
 
 ROTATION = 0.7  # make_drive's odometry frame -> ENU

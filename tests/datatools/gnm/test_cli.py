@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.cli import main
+from revind.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,6 @@ import pytest
 
 from datatools.errors import OutputExistsError, RevindError
 from datatools.synth.build import drive_files
-from datatools.synth.cli import add_synth_parser
 from datatools.synth.world import World
 
 REAL_SAMPLE = Path(__file__).resolve().parents[3] / "datatools" / "data" / "recon_sample"
@@ -209,9 +208,9 @@ def test_preview_pictures(tiny_out: Path) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="revind")
-    add_synth_parser(parser.add_subparsers(dest="command"))
-    return parser
+    from revind.cli import build_parser
+
+    return build_parser()
 
 
 def test_cli_errors_are_one_line_revind_errors(tiny_out: Path, tmp_path: Path) -> None:

@@ -11,10 +11,10 @@ import torch
 
 from planner.baselines.bc import BC_HEAD, bc_loss, top_trajectories
 from planner.baselines.train import train_baseline
-from planner.cli import main
 from planner.iql.errors import RunError
 from planner.iql.run import load_run, read_run_meta
 from planner.iql.sampler import GoalSampler, TrajectoryData
+from revind.cli import main
 from tests.planner.iql.test_train_run import TINY, tiny_config
 from tests.planner.iql.toy_data import make_dataset, write_reward
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.cli import main
 from planner.evaluation.harness import EvalSettings, Site, drive_episode, evaluate, site_pairs
 from planner.evaluation.methods import METHODS
+from revind.cli import main
 
 pytest.importorskip("datatools.synth.sim", reason="the synthetic world's closed loop")
 

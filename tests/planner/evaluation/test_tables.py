@@ -111,7 +111,7 @@ def test_episode_log_drops_a_torn_tail_and_keeps_first_records(tmp_path: Path) -
 
 
 def test_evaluate_user_errors_are_one_line(tmp_path: Path, capsys) -> None:
-    from planner.cli import main
+    from revind.cli import main
 
     cases = [
         (["evaluate", "-o", str(tmp_path / "e")], "--world"),

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from datatools.geo import en_to_latlon
-from planner import cli as revind_cli
 from planner.graph import cli as graph_cli
 from planner.graph.build import GraphConfig, build_from_dataset
 from planner.graph.errors import NoRouteError, QueryError
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
+from revind import cli as revind_cli
 from tests.planner.graph.conftest import (
     GREEN_RGB,
     GREY_RGB,

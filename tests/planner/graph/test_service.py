@@ -194,7 +194,7 @@ def test_revind_serve_binds_loopback_and_exits_cleanly_on_sigterm(planners) -> N
     port = free_port()
     graph_dir = str(planners["campus"].graph.path)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "planner.cli", "serve", graph_dir, "--port", str(port), "--no-run"],
+        [sys.executable, "-m", "revind", "serve", graph_dir, "--port", str(port), "--no-run"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -322,7 +322,7 @@ def test_serve_reloads_on_sighup_only_and_stops_under_load_losing_no_accepted_re
     # on a fast machine and blocks the server
     log_file = (tmp_path / "serve.log").open("w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "planner.cli", "serve", str(graph_dir), "--port", str(port), "--no-run"],
+        [sys.executable, "-m", "revind", "serve", str(graph_dir), "--port", str(port), "--no-run"],
         stdout=log_file,
         stderr=subprocess.STDOUT,
         text=True,

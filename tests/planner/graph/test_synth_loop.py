@@ -125,8 +125,8 @@ def test_navigator_follows_prior_traversals_to_the_goal(world_and_graph) -> None
 def test_revind_navigate_writes_per_episode_results(world_and_graph, tmp_path: Path, monkeypatch, capsys) -> None:
     import json
 
-    from planner import cli as revind_cli
     from planner.graph import search
+    from revind import cli as revind_cli
 
     world, planner, run = world_and_graph
     world_file = tmp_path / "world.npz"
@@ -157,8 +157,8 @@ def test_revind_navigate_writes_per_episode_results(world_and_graph, tmp_path: P
 def test_revind_navigate_plans_only_scores_planned_routes(world_and_graph, tmp_path: Path, monkeypatch, capsys) -> None:
     import json
 
-    from planner import cli as revind_cli
     from planner.graph import search
+    from revind import cli as revind_cli
 
     world, planner, run = world_and_graph
     world_file = tmp_path / "world.npz"

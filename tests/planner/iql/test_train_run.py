@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from planner.cli import main
 from planner.geometry import relative_goal, steps_from_value
 from planner.iql.config import IQLConfig, cpu_preset, paper_preset
 from planner.iql.frames_cache import cache_path, decode_frame, frames_for
 from planner.iql.run import load_run
 from planner.iql.train import train
+from revind.cli import main
 from tests.planner.iql.toy_data import make_dataset, write_reward
 
 TINY = [

@@ -1,0 +1,5 @@
+import sys
+
+from revind.cli import main
+
+sys.exit(main())
