@@ -112,20 +112,27 @@ def _class_doc_items(doc: str | None) -> dict[str, str]:
 @functools.cache
 def field_docs(cls: type) -> dict[str, str]:
     """The help of each field of a dataclass (and of its dataclass bases), by field name: the docstring
-    under the field, else a ``name: text`` item of the class docstring."""
+    under the field, else a comment after it on its line, else a ``name: text`` item of the class
+    docstring."""
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass):
             continue
         docs.update(_class_doc_items(klass.__doc__))
         try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+            source = textwrap.dedent(inspect.getsource(klass))
         except (OSError, TypeError):
             continue
+        tree = ast.parse(source)
+        lines = source.splitlines()
         body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
         for node, after in zip(body, [*body[1:], None], strict=True):
             if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
                 continue
+            end = node.end_lineno or node.lineno
+            trailing = lines[end - 1][node.end_col_offset or 0 :].strip()
+            if trailing.startswith("#"):
+                docs[node.target.id] = trailing.lstrip("#").strip()
             if (
                 isinstance(after, ast.Expr)
                 and isinstance(after.value, ast.Constant)

@@ -35,7 +35,7 @@ class Example:
     """None: every frame."""
     prune: bool = True
     """Drop redundant edges; 100% of them."""
-    channels: tuple[int, ...] = (16, 32)
+    channels: tuple[int, ...] = (16, 32)  # encoder widths
     mode: Literal["fast", "exact"] = "fast"
     documented_in_class: str = "x"
     nested: dict | None = None
@@ -51,7 +51,8 @@ def test_field_docs_come_from_field_docstrings_and_class_docstring_items() -> No
     docs = field_docs(Example)
     assert docs["steps"] == "Updates to run."
     assert docs["documented_in_class"] == "help written in the class docstring, over two lines."
-    assert "channels" not in docs
+    assert docs["channels"] == "encoder widths"
+    assert "mode" not in docs
 
 
 def test_flags_parse_to_typed_fields_and_absent_flags_keep_the_base() -> None:
