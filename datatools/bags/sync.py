@@ -66,8 +66,8 @@ class SyncConfig:
     """Drop trajectories shorter than this [--min-segment-frames]."""
     stale_s: float = 2.0
     """A stream silent for this long (recording time) no longer holds images back."""
-    max_pending_images: int = 512
-    max_pending_bytes: int = 64 * 1024 * 1024
+    max_pending_images: int = 512  # images held back waiting for other streams, at most
+    max_pending_bytes: int = 64 * 1024 * 1024  # and their bytes
 
     def validate(self) -> None:
         checks = [

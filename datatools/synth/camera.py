@@ -42,14 +42,14 @@ class CameraConfig:
     (a 0.25 m cell spans ~100 px there at 640x480).
     """
 
-    hfov_deg: float = 90.0
-    height_m: float = 0.55
-    pitch_deg: float = 3.0
-    max_range_m: float = 60.0
-    haze_start_m: float = 22.0
-    near_step_m: float = 0.1
+    hfov_deg: float = 90.0  # horizontal field of view
+    height_m: float = 0.55  # camera height above the ground
+    pitch_deg: float = 3.0  # camera pitch, positive upwards
+    max_range_m: float = 60.0  # rays end here (beyond: sky or haze)
+    haze_start_m: float = 22.0  # distance where haze starts to fade the image
+    near_step_m: float = 0.1  # ray-march step near the camera
     step_growth: float = 0.015  # ray-march step = max(near_step_m, step_growth * distance)
-    min_range_m: float = 0.3
+    min_range_m: float = 0.3  # nearest ground distance rendered
 
 
 @dataclass(frozen=True)

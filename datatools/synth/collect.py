@@ -29,19 +29,19 @@ from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
 
 @dataclass(frozen=True)
 class ExplorationConfig:
-    steps: tuple[int, int] = (50, 80)
+    steps: tuple[int, int] = (50, 80)  # steps per exploration episode (range)
     speed: tuple[float, float] = (0.6, 1.2)  # m/s, resampled now and then
-    speed_resample_prob: float = 0.1
+    speed_resample_prob: float = 0.1  # chance per step of a new speed
     turn_decay: float = 0.8  # angular velocity random process: w <- decay * w + N(0, turn_sigma)
-    turn_sigma: float = 0.2
-    sharp_turn_prob: float = 0.02
+    turn_sigma: float = 0.2  # noise of that process, rad/s
+    sharp_turn_prob: float = 0.02  # chance per step of a sharp turn
     avoid_prob: float = 0.8  # chance an episode's driver steers round obstacles (else drives blind)
     lapse_prob: float = 0.5  # chance such a driver stops steering round obstacles part-way
-    avoid_range_m: float = 2.2
+    avoid_range_m: float = 2.2  # an avoiding driver reacts to obstacles within this
     intent_drift: float = 0.02  # rad per step of the avoiding driver's intended heading
     face_obstacle_prob: float = 0.85  # start facing the nearest obstacle
-    start_near_obstacle_prob: float = 0.85
-    start_obstacle_dist_m: tuple[float, float] = (1.0, 6.0)
+    start_near_obstacle_prob: float = 0.85  # chance an episode starts near an obstacle
+    start_obstacle_dist_m: tuple[float, float] = (1.0, 6.0)  # how near, from the obstacle's edge (range)
 
 
 @dataclass(frozen=True)
@@ -59,10 +59,10 @@ class RoutePreference:
 @dataclass(frozen=True)
 class TraversalConfig:
     distance_m: tuple[float, float] = (60.0, 320.0)  # straight-line distance between its ends
-    speed: float = 1.05
-    lookahead_m: float = 1.4
+    speed: float = 1.05  # driving speed of a traversal, m/s
+    lookahead_m: float = 1.4  # pure-pursuit lookahead on the planned path
     clearance_m: float = 0.45  # extra margin beyond the robot radius when planning
-    grid_m: float = 1.0
+    grid_m: float = 1.0  # cell size of the traversal planner's grid
     preferences: tuple[RoutePreference, ...] = (
         RoutePreference("roads", 3.0, 1.0, 1.1, prob=0.45),
         RoutePreference("mixed", 1.2, 1.0, 1.0, prob=0.30),

@@ -33,18 +33,18 @@ class SynthConfig:
     north of ``gps_origin`` so that worlds never overlap in GPS.
     """
 
-    seed: int = 0
+    seed: int = 0  # master seed: world and episode seeds derive from it
     preset: str | None = None
-    image_size: tuple[int, int] = (640, 480)
-    train_worlds: int = 1
-    heldout_worlds: int = 1
-    episodes_per_world: int = 50
-    traversals_per_world: int = 5
+    image_size: tuple[int, int] = (640, 480)  # camera image (width, height)
+    train_worlds: int = 1  # worlds of the training split (exploration episodes)
+    heldout_worlds: int = 1  # held-out worlds (traversals, and exploration if asked)
+    episodes_per_world: int = 50  # exploration episodes per training world
+    traversals_per_world: int = 5  # scripted traversals per held-out world
     heldout_episodes_per_world: int = 0
     """Exploration episodes in each held-out world too: frames that start beside obstacles, so that an
     evaluation of values there has pairs whose true route detours round something (the traversals,
     planned with clearance on open ground, give almost none)."""
-    gps_origin: tuple[float, float] = DEFAULT_GPS_ORIGIN
+    gps_origin: tuple[float, float] = DEFAULT_GPS_ORIGIN  # lat, lon of the first world's origin
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)

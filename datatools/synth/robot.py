@@ -21,11 +21,11 @@ from datatools.synth.world import World
 class RobotConfig:
     """Jackal-like unicycle. Steps alternate 0.25 / 0.30 s like RECON's (mean 3.6 Hz)."""
 
-    radius_m: float = 0.3
-    max_linear: float = 1.25
-    max_angular: float = 1.6
-    step_dt: tuple[float, ...] = (0.25, 0.30)
-    substeps: int = 3
+    radius_m: float = 0.3  # robot footprint radius (collisions)
+    max_linear: float = 1.25  # top speed, m/s
+    max_angular: float = 1.6  # top turn rate, rad/s
+    step_dt: tuple[float, ...] = (0.25, 0.30)  # durations of consecutive control steps, cycled, seconds
+    substeps: int = 3  # integration substeps per control step (collision checks)
     close_margin_m: float = 0.25  # collision/close: within this of an obstacle (beyond the radius)
 
 
@@ -39,14 +39,14 @@ class SensorConfig:
     """Correlation time of the bias (first-order Gauss-Markov, ~35 s). A random walk instead grows without
     bound: ~4 m per axis by the end of a 600-step traversal, which no receiver does."""
     gps_dropout_prob: float = 0.15  # chance per trajectory of one dropout burst
-    gps_dropout_steps: tuple[int, int] = (3, 20)
-    odom_scale_sigma: float = 0.03
+    gps_dropout_steps: tuple[int, int] = (3, 20)  # length of a dropout burst, steps (range)
+    odom_scale_sigma: float = 0.03  # odometry speed scale error per trajectory (relative)
     odom_yaw_rate_bias_sigma: float = 0.01  # rad/s
     odom_speed_noise: float = 0.03  # m/s
     odom_yaw_rate_noise: float = 0.02  # rad/s
-    compass_sigma: float = 0.06
-    compass_bias_sigma: float = 0.05
-    altitude_m: float = 10.0
+    compass_sigma: float = 0.06  # compass white noise per reading, rad
+    compass_bias_sigma: float = 0.05  # compass bias per trajectory, rad
+    altitude_m: float = 10.0  # GPS altitude recorded
 
 
 def gps_bias_step(bias: np.ndarray, rng: np.random.Generator, config: SensorConfig) -> np.ndarray:

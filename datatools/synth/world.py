@@ -51,26 +51,26 @@ class WorldConfig:
     on the lawns dense enough that a robot driving at random bumps into them.
     """
 
-    size_m: float = 400.0
-    m_per_cell: float = 0.25
-    road_spacing_m: tuple[float, float] = (80.0, 120.0)
-    road_width_m: tuple[float, float] = (7.0, 9.0)
-    parking_per_ha: float = 3.0
-    buildings_per_ha: float = 2.0
-    paths_per_ha: float = 1.6
-    path_width_m: tuple[float, float] = (2.0, 3.0)
-    groves_per_ha: float = 1.6
-    trees_per_grove: tuple[int, int] = (6, 22)
-    trunk_radius_m: tuple[float, float] = (0.32, 0.55)
-    tree_height_m: tuple[float, float] = (4.0, 10.0)
-    crown_radius_m: tuple[float, float] = (1.6, 3.4)
-    building_height_m: tuple[float, float] = (4.0, 14.0)
+    size_m: float = 400.0  # side of the square world
+    m_per_cell: float = 0.25  # raster resolution
+    road_spacing_m: tuple[float, float] = (80.0, 120.0)  # distance between neighbouring roads (range)
+    road_width_m: tuple[float, float] = (7.0, 9.0)  # road width (range)
+    parking_per_ha: float = 3.0  # parking lots per hectare
+    buildings_per_ha: float = 2.0  # buildings per hectare
+    paths_per_ha: float = 1.6  # footpaths across the lawns per hectare
+    path_width_m: tuple[float, float] = (2.0, 3.0)  # footpath width (range)
+    groves_per_ha: float = 1.6  # tree groves per hectare
+    trees_per_grove: tuple[int, int] = (6, 22)  # trees in a grove (range)
+    trunk_radius_m: tuple[float, float] = (0.32, 0.55)  # tree trunk radius: the obstacle (range)
+    tree_height_m: tuple[float, float] = (4.0, 10.0)  # tree height, for the shade it casts (range)
+    crown_radius_m: tuple[float, float] = (1.6, 3.4)  # crown radius: its shade and its look (range)
+    building_height_m: tuple[float, float] = (4.0, 14.0)  # building height, for the shade it casts (range)
     street_tree_prob: float = 0.5  # chance a road gets a row of street trees
     street_tree_both_sides_prob: float = 0.0  # chance such a road has them on both sides (an avenue)
-    street_tree_spacing_m: tuple[float, float] = (9.0, 16.0)
-    shrubs_per_ha: float = 70.0
-    hedges_per_ha: float = 6.0
-    sun_elevation_deg: tuple[float, float] = (30.0, 60.0)
+    street_tree_spacing_m: tuple[float, float] = (9.0, 16.0)  # distance between street trees along a road (range)
+    shrubs_per_ha: float = 70.0  # shrubs (small obstacles) per hectare
+    hedges_per_ha: float = 6.0  # hedges per hectare
+    sun_elevation_deg: tuple[float, float] = (30.0, 60.0)  # per world, from this range (lower: longer shade)
 
 
 @dataclass(eq=False)

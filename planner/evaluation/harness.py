@@ -50,14 +50,14 @@ class EvalSettings:
     bins: tuple[tuple[str, float, float], ...] = BINS
     methods: tuple[str, ...] = tuple(METHODS)
     rewards: tuple[str, ...] = (DISTANCE_GRAPH, "grass", "sunny")
-    seed: int = 0
+    seed: int = 0  # seeds the pairs and the drives
     step_factor: float = 3.0
     """Step limit = step_factor x the true shortest path / 0.28 m + 60 steps."""
     baseline_steps: int | None = None
     """Updates of the baselines trained here; None = the IQL run's (the same preset sizes)."""
     record_pairs_per_bin: int = 1
     """Pairs per bin drawn in the recording (every method's path under every reward)."""
-    goal_radius_m: float = 2.0
+    goal_radius_m: float = 2.0  # success: within this of the goal
 
 
 PRESETS: dict[str, EvalSettings] = {

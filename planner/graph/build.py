@@ -49,7 +49,7 @@ class GraphConfig:
     """epsilon: no temporal edge across a recording gap longer than this."""
     edge_cost: str = "undiscounted"
     """``undiscounted`` (d · V_r / V_dist, floored at 0.5 · k_min · d) or ``neg-v`` (the paper's -V)."""
-    prune: bool = True
+    prune: bool = True  # drop each edge that a path through other nodes makes redundant (no cheaper)
     batch_size: int = 8192
     """Pairs per call of the heads."""
     heading_min_travel_m: float = 0.5

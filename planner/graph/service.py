@@ -48,7 +48,7 @@ class ServiceConfig:
     """Requests with a larger body are refused with 413 (a 640x480 JPEG in base64 is ~100 KiB)."""
     load_runs: bool = True
     """Load each graph's trained run, so starts with an image join by V; otherwise GPS-only."""
-    max_join_m: float = 50.0
+    max_join_m: float = 50.0  # a start or goal farther than this from every node is refused
     torch_threads: int = 1
     """Torch intra-op threads of the serving process, for image requests (requests run in parallel threads
     instead); set by :func:`run_server` for as long as it serves."""

@@ -29,20 +29,20 @@ class IQLConfig:
     # -- encoder and heads
     encoder_channels: tuple[int, ...] = (16, 32, 32)
     """Impala stages: conv 3x3, max-pool 3x3 stride 2, then ``encoder_blocks`` residual blocks each."""
-    encoder_blocks: int = 2
+    encoder_blocks: int = 2  # residual blocks per Impala stage
     feature_dim: int = 50
     """Impala output -> Dense(feature_dim) -> LayerNorm -> tanh; concatenated with the goal."""
     hidden_dims: tuple[int, ...] = (256, 256)
     """MLP of every value, Q and actor head."""
-    image_width: int = 64
-    image_height: int = 48
+    image_width: int = 64  # frames are resized to this width
+    image_height: int = 48  # and this height
     crop_pad: int = 4
     """Random-crop augmentation: pad by this many pixels (edge replicate) and crop back."""
 
     # -- relabelling (planner.iql.sampler)
     p_reach: float = 0.1
     """Probability that the goal is the current or next frame: a terminal sample with reward 0."""
-    goal_min_steps: int = 10
+    goal_min_steps: int = 10  # nearest goal ahead, in frames (see goal_max_steps)
     goal_max_steps: int = 50
     """Other goals are uniformly goal_min_steps..goal_max_steps frames ahead in the same trajectory."""
     collision_window: int = 2
@@ -55,25 +55,25 @@ class IQLConfig:
     """'odometry' (x, y, yaw: locally consistent) or 'gps' (east, north, heading)."""
 
     # -- IQL
-    gamma: float = 0.99
-    expectile: float = 0.9
+    gamma: float = 0.99  # discount
+    expectile: float = 0.9  # tau of the expectile loss of V
     beta: float = 1.0
     """AWR inverse temperature, multiply form: weight = exp(beta * (Q - V)) (see the module docstring)."""
-    awr_weight_cap: float = 100.0
+    awr_weight_cap: float = 100.0  # AWR weights are clipped to this
     polyak: float = 0.005
     """Target Q <- (1 - polyak) * target + polyak * Q after every step."""
-    learning_rate: float = 3e-4
-    batch_size: int = 256
-    steps: int = 1_000_000
+    learning_rate: float = 3e-4  # Adam, every network
+    batch_size: int = 256  # samples per update
+    steps: int = 1_000_000  # gradient updates
 
     # -- frozen encoder (--encoder-from)
     feature_crops: int = 4
     """Random crops per frame whose features are cached when training heads on a frozen encoder."""
 
     # -- bookkeeping
-    seed: int = 0
-    log_every: int = 100
-    checkpoint_every: int = 1000
+    seed: int = 0  # seeds sampling, initialisation and augmentation
+    log_every: int = 100  # metrics line every this many updates
+    checkpoint_every: int = 1000  # checkpoint.pt every this many updates (resume point)
     threads: int | None = None
     """torch.set_num_threads; None = leave torch's default."""
     preset: str = "paper"

@@ -54,7 +54,7 @@ class NavConfig:
     max_steps: int = 0
     """Step limit; 0 = 3 x the straight-line distance at 0.28 m per step, plus 60."""
     # -- localization on the route
-    window_back: int = 1
+    window_back: int = 1  # route nodes behind the last localized one that are considered
     window_ahead: int = 4
     """Route nodes considered around the last localized one (ViNT/NoMaD: ±4)."""
     gate_m: float = 10.0
@@ -75,8 +75,8 @@ class NavConfig:
     stuck_steps: int = 30
     """Control steps without passing a node, beyond twice the hop's length at ``nominal_step_m``, before
     the edge ahead is dropped and the route replanned."""
-    nominal_step_m: float = 0.28
-    max_removals: int = 8
+    nominal_step_m: float = 0.28  # metres per control step, for the stuck rule
+    max_removals: int = 8  # edges dropped (then replanned round) per episode at most
     turn_in_place_rad: float = 1.2
     """A subgoal at a larger bearing than this (behind or beside the robot, where the policy was not
     trained) is first faced by turning on the spot."""
@@ -85,11 +85,11 @@ class NavConfig:
     """Complementary filter: each fix pulls the dead-reckoned estimate this fraction of the way."""
     lookahead_m: float = 0.6
     """The tracker steers to the first waypoint at least this far away (or the last one)."""
-    max_linear: float = 1.0
-    max_angular: float = 1.6
+    max_linear: float = 1.0  # speed limit, m/s
+    max_angular: float = 1.6  # turn-rate limit, rad/s
     step_dt: float = 0.28
     """Seconds per control step (the speed that covers a waypoint's distance in one step is capped)."""
-    stop_on_collision: bool = True
+    stop_on_collision: bool = True  # end the episode at the first collision
 
 
 class WaypointTracker:

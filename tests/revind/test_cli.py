@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from datatools.commandline import CommandGroup, flaggable_fields
+from datatools.commandline import CommandGroup, field_docs, flaggable_fields
 from revind.cli import build_parser
 
 HEAVY = ("torch", "rerun", "scipy", "cv2", "pyarrow", "h5py", "fastapi", "numpy", "datatools.synth.world")
@@ -74,6 +74,7 @@ def test_every_config_field_is_a_flag_in_its_commands_help() -> None:
                 flag = "--" + (prefix + f.name).replace("_", "-")
                 assert flag in flags, f"revind {command}: {cls.__name__}.{f.name} has no {flag}"
                 assert flag in text
+                assert field_docs(cls).get(f.name), f"{cls.__name__}.{f.name} has no help (a docstring or comment)"
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["info", "--help"], ["label", "--help"], ["convert", "--help"]])
