@@ -68,16 +68,10 @@ def _configure_eval_values(e: argparse.ArgumentParser) -> None:
         metavar="HEAD=REWARD",
         help="oracle reward (distance, grass, sunny) of a head; default: heads named like one",
     )
-    e.add_argument("--goals", type=int, default=40)
-    e.add_argument("--starts-per-goal", type=int, default=60)
-    e.add_argument("--min-rho", type=float, default=1.0)
-    e.add_argument("--max-rho", type=float, default=None, help="default: the run's 99th percentile training rho")
-    e.add_argument(
-        "--detour-pairs", type=int, default=300, help="size of the set of pairs whose true path detours (>= 1.3x)"
-    )
-    e.add_argument("--detour-goals", type=int, default=4000, help="at most this many goals searched for them")
-    e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true")
+    from planner.iql.evaluate import ValueEvalConfig
+
+    add_config_flags(e, ValueEvalConfig, title="pairs")
     e.set_defaults(func=_eval_values)
 
 
@@ -164,15 +158,7 @@ def _eval_values(args: argparse.Namespace) -> int:
         Dataset(args.dataset),
         args.synth,
         rewards,
-        ValueEvalConfig(
-            goals=args.goals,
-            starts_per_goal=args.starts_per_goal,
-            min_rho=args.min_rho,
-            max_rho=args.max_rho,
-            detour_pairs=args.detour_pairs,
-            detour_goals=args.detour_goals,
-            seed=args.seed,
-        ),
+        commandline.config_from_args(ValueEvalConfig, args),
         progress=not args.json and sys.stderr.isatty(),
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))

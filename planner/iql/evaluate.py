@@ -263,7 +263,7 @@ def oracle_costs(
 
 @dataclass(frozen=True)
 class ValueEvalConfig:
-    """How :func:`evaluate_values` draws its pairs."""
+    """How the value evaluation draws its pairs of start and goal frames."""
 
     goals: int = 40
     """Goal frames of the random pairs."""
@@ -272,9 +272,9 @@ class ValueEvalConfig:
     min_rho: float = 1.0
     """Smallest straight-line distance from a start to its goal (metres)."""
     max_rho: float | None = None
-    """Largest such distance (metres); None: the run's 99th-percentile training ρ."""
+    """Largest such distance (metres); none: the run's 99th-percentile training ρ."""
     detour_pairs: int = 300
-    """Size of the set of pairs whose true path detours (>= DETOUR_RATIO x the straight line)."""
+    """Size of the set of pairs whose true path detours (at least 1.3x the straight line)."""
     detour_goals: int = 4000
     """At most this many goals searched for them."""
     seed: int = 0

@@ -34,11 +34,13 @@ def _configs() -> dict[str, list[tuple[type, str, set[str]]]]:
     from planner.graph.search import SearchConfig
     from planner.graph.service import ServiceConfig
     from planner.iql.config import IQLConfig
+    from planner.iql.evaluate import ValueEvalConfig
     from planner.navigation.navigator import NavConfig
 
     synth = SynthConfig()
     return {
         "train": [(IQLConfig, "", {"preset"})],
+        "eval-values": [(ValueEvalConfig, "", set())],
         "graph build": [(GraphConfig, "", {"batch_size"})],
         "plan": [(SearchConfig, "", set())],
         "viz graph": [(SearchConfig, "", set())],

@@ -117,3 +117,16 @@ def test_goal_in_view_is_the_bearing_within_half_the_field_of_view() -> None:
     goals = np.stack([np.sin(bearings), np.cos(bearings), np.full(6, 3.0)], axis=1)
     assert goal_in_view(goals, 90.0).tolist() == [True, True, True, False, False, False]
     assert goal_in_view(goals, 180.0).tolist() == [True, True, True, True, True, False]
+
+
+def test_the_command_passes_its_pair_flags_as_the_config(synth_like, tmp_path: Path, capsys) -> None:
+    from revind.cli import main
+
+    ds, synth = synth_like
+    run_dir = train(ds.path, ["grass"], tmp_path / "run", tiny_config(steps=2))
+    flags = ["--goals", "8", "--starts-per-goal", "10", "--min-rho", "1", "--max-rho", "8", "--detour-pairs", "20"]
+    assert main(["eval-values", str(run_dir), "--dataset", str(ds.path), "--synth", str(synth), *flags, "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    config = ValueEvalConfig(goals=8, starts_per_goal=10, min_rho=1.0, max_rho=8.0, detour_pairs=20)
+    expected = evaluate_values(load_run(run_dir), ds, synth, None, config)
+    assert json.dumps(printed, sort_keys=True) == json.dumps(expected, sort_keys=True)
