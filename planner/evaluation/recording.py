@@ -48,7 +48,7 @@ def write_recording(
             for k, p in enumerate(pairs):
                 if int(p["pair"]) not in chosen:
                     continue
-                color = ROUTE_COLORS[k % len(ROUTE_COLORS)]
+                _, color = ROUTE_COLORS[k % len(ROUTE_COLORS)]
                 ends = over.to_px(np.array([p["start_pose"][:2], p["goal_xy"]]))
                 rec.log(
                     f"{base}/pairs/{p['pair']}",
@@ -69,7 +69,7 @@ def write_recording(
                             f"{entity}/pair{p['pair']}",
                             rr.LineStrips2D(
                                 [over.to_px(np.asarray(r["trail"]))],
-                                colors=[ROUTE_COLORS[k % len(ROUTE_COLORS)]],
+                                colors=[ROUTE_COLORS[k % len(ROUTE_COLORS)][1]],
                                 radii=-2.0,
                                 labels=[f"{'reached' if r['success'] else r['reason']}"],
                             ),
