@@ -956,7 +956,7 @@ def log_dataset(
     reward_names = _pick_sets(ds.rewards(), rewards)
     for kind, names in (("labels", label_names), ("rewards", reward_names)):
         for name in names:
-            ds.column_set_meta(kind, name)  # fail before anything is written
+            ds.column_set(kind, name)  # fail before anything is written
     if color_by is not None and color_by not in label_names:
         raise DatasetError(
             f"--color-by {color_by!r} is not one of the labels shown ({', '.join(label_names) or 'none'})",
@@ -968,7 +968,7 @@ def log_dataset(
     truth = read_ground_truth(truth_path, view, keep_pose=True) if truth_path is not None else {}
     plots = plan_concept_plots(label_names, [c for c in truth if c not in GROUND_TRUTH_POSE])
     label_styles, truth_styles = series_styles(
-        plots, {n: label_source(ds.column_set_meta("labels", n)) for n in label_names}
+        plots, {n: label_source(ds.column_set("labels", n).meta) for n in label_names}
     )
     color_by = color_by or (label_names[0] if label_names else None)
     layout = DatasetLayout(

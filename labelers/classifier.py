@@ -122,7 +122,7 @@ def build_model(size: tuple[int, int]) -> Any:
     return SmallCnn()
 
 
-def decode_frames(jpegs: list[bytes], size: tuple[int, int], src_size: tuple[int, int]) -> NDArray[np.uint8]:
+def decode_frames_bgr(jpegs: list[bytes], size: tuple[int, int], src_size: tuple[int, int]) -> NDArray[np.uint8]:
     """(N, H, W, 3) uint8 BGR working images."""
     w, h = size
     out = np.empty((len(jpegs), h, w, 3), np.uint8)
@@ -269,7 +269,7 @@ class _BatchClassifier:
 
     def __call__(self, batch: pa.Table) -> pa.Table:
         jpegs = batch.column("image").to_pylist()
-        prob = predict(self.model, decode_frames(jpegs, self.size, self.src_size))
+        prob = predict(self.model, decode_frames_bgr(jpegs, self.size, self.src_size))
         return _label_table(prob)
 
 
@@ -292,7 +292,7 @@ def classifier_shard(
         size = tuple(params["config"]["size"])
         model, _ = _load_state((writer.staging / MODEL_FILE).read_bytes(), size)
         jpegs = read_shard_rows(ds, shard, ["image"], rows).column("image").to_pylist()
-        prob = predict(model, decode_frames(jpegs, size, ds.image_size))
+        prob = predict(model, decode_frames_bgr(jpegs, size, ds.image_size))
     return _label_table(prob)
 
 
@@ -318,7 +318,7 @@ def run_classifier(
             field="name",
             hint="give the classifier's label set another --name",
         )
-    train_meta = dataset.column_set_meta("labels", train_on)
+    train_meta = dataset.column_set("labels", train_on).meta
     target = dataset.read_column_set("labels", train_on, ["value"]).column("value").to_numpy()
     params = {
         "labeler": "classifier",
@@ -403,7 +403,7 @@ def _train_and_stage(
     held_set = set(held_ids)
     is_held = np.array([t in held_set for t in trajs], bool)
     t0 = time.perf_counter()
-    frames = decode_frames(dataset.read_images(labelled), config.size, dataset.image_size)
+    frames = decode_frames_bgr(dataset.read_images(labelled), config.size, dataset.image_size)
     decode_s = time.perf_counter() - t0
     tr = ~is_held
     if len(np.unique(y[tr] >= 0.5)) < 2:

@@ -281,7 +281,7 @@ def _suggest(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(text)
     if args.export:
-        meta = ds.column_set_meta("labels", args.name)
+        meta = ds.column_set("labels", args.name).meta
         train_on = meta.get("train_on") or meta.get("weights_from", {}).get("train_on") or args.name
         res = export_tasks(
             ds,

@@ -111,7 +111,7 @@ def run_column_set(
         raise ValueError(f"{kind}/{name} has no batch form and cannot run on Ray")
     writer = dataset.column_set_writer(kind, name, params)
     if writer.is_current() and not force:
-        return RunResult(writer.target, kind, name, skipped=True, meta=dataset.column_set_meta(kind, name))
+        return RunResult(writer.target, kind, name, skipped=True, meta=dataset.column_set(kind, name).meta)
     if (force if restart is None else restart) and writer.staging.exists():
         shutil.rmtree(writer.staging)
     done = writer.done_shards()
@@ -143,7 +143,7 @@ def run_column_set(
         bar.close()
     extra = meta() if callable(meta) else dict(meta or {})
     target = writer.commit({**extra, "engine": engine.name}, extra_files)
-    return RunResult(target, kind, name, computed=todo, resumed=sorted(done), meta=dataset.column_set_meta(kind, name))
+    return RunResult(target, kind, name, computed=todo, resumed=sorted(done), meta=dataset.column_set(kind, name).meta)
 
 
 def _run_pool(

@@ -143,7 +143,7 @@ class Suggestion:
 
 def suggest(dataset: Dataset, name: str, k: int, *, min_gap: int = 5) -> list[Suggestion]:
     """The ``k`` most uncertain frames of classifier label set ``name`` that no person has labelled."""
-    meta = dataset.column_set_meta("labels", name)
+    meta = dataset.column_set("labels", name).meta
     if meta.get("labeler") != "classifier":
         raise LabelSetError(
             f"is a {meta.get('labeler')!r} label set, not a classifier's",

@@ -103,8 +103,9 @@ def label_report(
             raise LabelInputError(f"no label set {label!r}", path=dataset.path, field="compare")
     sets = []
     for name in dataset.labels():
-        meta = dataset.column_set_meta("labels", name)
-        fresh = meta.get("frames_fingerprint") == dataset.fingerprint
+        label_set = dataset.column_set("labels", name)
+        meta = label_set.meta
+        fresh = label_set.is_fresh(dataset)
         entry: dict[str, Any] = {"name": name, "labeler": meta.get("labeler"), "fresh": fresh}
         if not fresh:
             sets.append(entry)

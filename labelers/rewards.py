@@ -48,14 +48,8 @@ class RewardInfo:
 
 def load_reward(dataset: Dataset, name: str) -> RewardInfo:
     """The spec and facts of ``rewards/<name>/`` (refuses a set made from other frames)."""
-    meta = dataset.column_set_meta("rewards", name)
-    if meta.get("frames_fingerprint") != dataset.fingerprint:
-        raise LabelSetError(
-            "was made from other frames (fingerprint differs)",
-            path=dataset.column_set_dir("rewards", name),
-            field="frames_fingerprint",
-            hint="re-run `revind reward` with --force",
-        )
+    reward_set = dataset.column_set("rewards", name)
+    meta = reward_set.require_fresh(dataset, hint="re-run `revind reward` with --force", error=LabelSetError).meta
     return RewardInfo(
         name=name,
         spec=RewardSpec.from_json(meta["spec"]),
@@ -76,19 +70,13 @@ def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, An
                 field="expression",
                 hint="create it with `revind label ...`, or fix the name",
             )
-        meta = dataset.column_set_meta("labels", name)
-        if meta.get("frames_fingerprint") != dataset.fingerprint:
-            raise LabelSetError(
-                "was made from other frames (fingerprint differs)",
-                path=dataset.column_set_dir("labels", name),
-                field="frames_fingerprint",
-                hint=f"re-run the labeler of {name!r} with --force",
-            )
+        label_set = dataset.column_set("labels", name)
+        label_set.require_fresh(dataset, hint=f"re-run the labeler of {name!r} with --force", error=LabelSetError)
         out[name] = {
-            "key": meta.get("key"),
-            "labeler": meta.get("labeler"),
-            "created_at": meta.get("created_at"),
-            "frames_fingerprint": meta.get("frames_fingerprint"),
+            "key": label_set.key,
+            "labeler": label_set.labeler,
+            "created_at": label_set.created_at,
+            "frames_fingerprint": label_set.frames_fingerprint,
         }
     return out
 
@@ -116,7 +104,7 @@ def reward_shard(
     spec = RewardSpec.from_json(params["spec"])
     values = {}
     for name, source in params["labels"].items():
-        if ds.column_set_meta("labels", name).get("key") != source["key"]:
+        if ds.column_set("labels", name).key != source["key"]:
             raise LabelSetError("changed while the reward was computed", path=ds.column_set_dir("labels", name))
         column = ds.read_column_set("labels", name, ["value"], shard=shard).column("value")
         values[name] = slice_rows(pa.table({"value": column}), rows).column("value").to_numpy()

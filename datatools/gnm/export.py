@@ -479,7 +479,7 @@ def _condition(
 
 def _set_meta(ds: Dataset, key: str) -> dict[str, Any]:
     prefix, name = key.split(".", 1)
-    return ds.column_set_meta("labels" if prefix == "label" else "rewards", name)
+    return ds.column_set("labels" if prefix == "label" else "rewards", name).meta
 
 
 def _stale_cache_files(root: Path, name: str) -> list[Path]:

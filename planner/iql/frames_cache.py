@@ -46,7 +46,9 @@ def resize_bgr(image_bgr: NDArray[np.uint8], size: tuple[int, int] = DEFAULT_SIZ
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def decode_frames(jpegs: Sequence[bytes], size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1) -> NDArray[np.uint8]:
+def decode_frames_rgb(
+    jpegs: Sequence[bytes], size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1
+) -> NDArray[np.uint8]:
     """Many JPEGs -> ``(N, h, w, 3)`` uint8 RGB (OpenCV releases the GIL, so threads help)."""
     w, h = size
     out = np.empty((len(jpegs), h, w, 3), dtype=np.uint8)
@@ -101,7 +103,7 @@ def _write_cache(dataset: Dataset, size: tuple[int, int], path: Path, progress: 
         bar = tqdm(total=dataset.num_frames, desc="decoding frames", unit="frame", disable=not progress)
         for batch in dataset.iter_batches(["image"], batch_size=1024):
             jpegs = batch.column(0).to_pylist()
-            out[row : row + len(jpegs)] = decode_frames(jpegs, size, workers)
+            out[row : row + len(jpegs)] = decode_frames_rgb(jpegs, size, workers)
             row += len(jpegs)
             bar.update(len(jpegs))
         bar.close()

@@ -39,7 +39,7 @@ from datatools.atomic import atomic_write_bytes, atomic_write_json
 from planner.geometry import steps_from_value
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError
-from planner.iql.frames_cache import decode_frames, resize_bgr
+from planner.iql.frames_cache import decode_frames_rgb, resize_bgr
 from planner.iql.networks import IQLModel, build_model
 from planner.iql.sampler import DISTANCE_HEAD
 
@@ -179,7 +179,7 @@ class TrainedRun:
     # -- frames
     def preprocess(self, jpegs: Sequence[bytes]) -> np.ndarray:
         """JPEG bytes -> uint8 RGB ``(N, h, w, 3)``, exactly as training decoded its frames."""
-        return decode_frames(list(jpegs), self.image_size)
+        return decode_frames_rgb(list(jpegs), self.image_size)
 
     def preprocess_bgr(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Decoded BGR images (any size, e.g. from the simulator) -> uint8 RGB ``(N, h, w, 3)``."""

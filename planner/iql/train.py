@@ -356,7 +356,7 @@ def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.n
                 field="reward",
                 hint="name the reward set otherwise",
             )
-        meta = dataset.column_set_meta("rewards", name)
+        meta = dataset.column_set("rewards", name).meta
         values = dataset.read_column_set("rewards", name, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
         values = np.asarray(values, dtype=np.float32)
         if not np.all(np.isfinite(values)) or not np.all(values < 0):

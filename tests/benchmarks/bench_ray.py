@@ -106,10 +106,10 @@ def keys_only(dataset_path: str, params: dict[str, Any]) -> BatchFn:
 
 
 def decode_frames_batch(dataset_path: str, params: dict[str, Any]) -> BatchFn:
-    from planner.iql.frames_cache import decode_frames
+    from planner.iql.frames_cache import decode_frames_rgb
 
     def run(batch: pa.Table) -> pa.Table:
-        frames = decode_frames(batch.column("image").to_pylist())
+        frames = decode_frames_rgb(batch.column("image").to_pylist())
         flat = pa.FixedSizeListArray.from_arrays(pa.array(frames.reshape(-1)), frames[0].size)
         return pa.table({"frame": flat})
 
@@ -139,11 +139,11 @@ def ray_overhead(ray: Any, ds: Dataset) -> dict[str, Any]:
 
 def frames_cache_compare(ray: Any, ds: Dataset) -> dict[str, Any]:
     from labelers.ray_engine import ShardAssembler  # noqa: F401 - same import path as the engine
-    from planner.iql.frames_cache import decode_frames
+    from planner.iql.frames_cache import decode_frames_rgb
 
     jpegs = ds.read_columns(["image"]).column("image").to_pylist()
     t0 = time.perf_counter()
-    decode_frames(jpegs, workers=2)
+    decode_frames_rgb(jpegs, workers=2)
     local_s = time.perf_counter() - t0
     ctx = ray.data.DataContext.get_current()
     ctx.use_datasource_v2 = False

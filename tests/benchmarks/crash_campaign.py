@@ -134,7 +134,7 @@ def set_result(path: Path, kind: str, name: str) -> Any:
     from datatools.dataset import Dataset
 
     ds = Dataset(path)
-    meta = ds.column_set_meta(kind, name)
+    meta = ds.column_set(kind, name).meta
     root = ds.column_set_dir(kind, name)
     # classifier.pt holds the training's timings beside the weights: its tensors are compared instead
     files = tree_digest(root, skip=("meta.json", "classifier.pt"))

@@ -17,7 +17,7 @@ from labelers.classifier import (
     TRAINING_FRAMES_FILE,
     ClassifierConfig,
     binary_metrics,
-    decode_frames,
+    decode_frames_bgr,
     load_classifier,
     predict,
     run_classifier,
@@ -58,7 +58,7 @@ def test_trains_on_labelled_frames_and_labels_every_frame(labelled: tuple[Datase
     c = t.column("confidence").to_numpy()
     assert np.isfinite(p).all() and np.all((p >= 0) & (p <= 1))
     np.testing.assert_allclose(c, np.maximum(p, 1 - p))
-    meta = ds.column_set_meta("labels", "side_cnn")
+    meta = ds.column_set("labels", "side_cnn").meta
     assert meta["labeler"] == "classifier" and meta["train_on"] == "side"
     assert meta["labelled_frames"] == len(range(0, len(truth), 3))
     held = meta["heldout"]
@@ -151,7 +151,7 @@ def test_the_set_keeps_its_weights_and_frame_list_and_from_rescores_with_them(
     ds, truth = labelled
     run_classifier(ds, "kept", "side", FAST, workers=1, progress=False)
     root = ds.column_set_dir("labels", "kept")
-    meta = ds.column_set_meta("labels", "kept")
+    meta = ds.column_set("labels", "kept").meta
     assert not any((Path(ds.path) / ".staging" / "labels").glob("kept-*"))  # the staging copy is gone
     assert meta["weights_sha256"] == hashlib.sha256((root / MODEL_FILE).read_bytes()).hexdigest()
     rows = list(csv.DictReader((root / TRAINING_FRAMES_FILE).read_text().splitlines()))
@@ -162,7 +162,7 @@ def test_the_set_keeps_its_weights_and_frame_list_and_from_rescores_with_them(
     assert all(float(r["target"]) == truth[index[(r["traj_id"], int(r["step"]))]] for r in rows)
     # The committed weights alone reproduce every value the set holds.
     model, size = load_classifier(root)
-    frames = decode_frames(ds.read_images(np.arange(ds.num_frames)), size, ds.image_size)
+    frames = decode_frames_bgr(ds.read_images(np.arange(ds.num_frames)), size, ds.image_size)
     values = ds.read_column_set("labels", "kept").column("value").to_numpy()
     np.testing.assert_allclose(predict(model, frames), values, rtol=0, atol=1e-6)
     # Another dataset (two of the trajectories, re-written) re-scored through the CLI with the same weights.
@@ -173,7 +173,7 @@ def test_the_set_keeps_its_weights_and_frame_list_and_from_rescores_with_them(
     got = again.read_column_set("labels", "again").column("value").to_numpy()
     sel = [i for i, t in enumerate(_traj_steps(ds)[0]) if t in ("traj01", "traj05")]
     np.testing.assert_array_equal(got, values[sel])
-    m2 = again.column_set_meta("labels", "again")
+    m2 = again.column_set("labels", "again").meta
     assert m2["weights_sha256"] == meta["weights_sha256"] and m2["weights_from"]["heldout"] == meta["heldout"]
     assert (again.column_set_dir("labels", "again") / TRAINING_FRAMES_FILE).read_bytes() == (
         root / TRAINING_FRAMES_FILE

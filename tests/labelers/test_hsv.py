@@ -106,7 +106,7 @@ def test_rerun_is_noop_unless_force_or_params_change(tmp_path: Path) -> None:
     assert not forced.skipped and forced.computed == [0]
     other = hsv.run_hsv(ds, "g", hsv.preset("grass", fraction=0.5), workers=1, progress=False)
     assert not other.skipped
-    assert ds.column_set_meta("labels", "g")["params"]["config"]["fraction"] == 0.5
+    assert ds.column_set("labels", "g").meta["params"]["config"]["fraction"] == 0.5
 
 
 def test_process_pool_matches_inline(tmp_path: Path) -> None:

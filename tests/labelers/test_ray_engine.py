@@ -44,7 +44,7 @@ def sharded(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
 
 
 def snapshot(ds: Dataset, name: str) -> tuple[pa.Table, dict[str, Any]]:
-    meta = ds.column_set_meta("labels", name)
+    meta = ds.column_set("labels", name).meta
     return ds.read_column_set("labels", name), {k: v for k, v in meta.items() if k not in VOLATILE}
 
 

@@ -42,7 +42,7 @@ def test_inline_spec_reward_values_and_meta(ds: Dataset) -> None:
     info = load_reward(ds, "grass")
     assert info.spec.expression == "-1 + 0.75*grass" and info.bounds == (-1.0, -0.25)
     assert info.k_min == pytest.approx(0.25) and info.k_max == pytest.approx(1.0)
-    assert info.labels["grass"]["key"] == ds.column_set_meta("labels", "grass")["key"]
+    assert info.labels["grass"]["key"] == ds.column_set("labels", "grass").meta["key"]
     assert result.meta["spec"]["expression"] == "-1 + 0.75*grass"
     assert ds.info()["rewards"]["grass"] == {"kind": "-1 + 0.75*grass", "fresh": True}
     assert run_reward(ds, "grass", spec, progress=False).skipped

@@ -60,8 +60,8 @@ def test_round_trip_synthetic(synth_dataset: tuple[Path, np.ndarray], tmp_path: 
     for kind, column in (("labels", "value"), ("rewards", "reward")):
         a = src.read_column_set(kind, "grass", [column]).column(column)
         assert a.equals(back.read_column_set(kind, "grass", [column]).column(column))
-    meta = back.column_set_meta("rewards", "grass")
-    assert meta["spec"] == src.column_set_meta("rewards", "grass")["spec"] and "observed" in meta
+    meta = back.column_set("rewards", "grass").meta
+    assert meta["spec"] == src.column_set("rewards", "grass").meta["spec"] and "observed" in meta
 
 
 def test_released_layout_without_extras(tmp_path: Path) -> None:
