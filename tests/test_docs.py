@@ -37,6 +37,7 @@ def test_formats_doc_names_each_format_and_version_the_code_writes() -> None:
 
     table = _format_table()
     assert table["dataset.json"] == (dataset.FORMAT_NAME, {dataset.FORMAT_VERSION})
+    assert table["meta.json"] == (dataset.SET_FORMAT, {dataset.SET_VERSION})
     assert table["synth.json"] == (build.SYNTH_FORMAT, {build.SYNTH_VERSION})
     assert table["run.json"] == (run.RUN_FORMAT, set(run.READ_VERSIONS))
     assert table["graph.json"] == (storage.FORMAT_NAME, {storage.FORMAT_VERSION})
