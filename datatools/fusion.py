@@ -329,32 +329,10 @@ def fuse_trajectory(
     gps = np.stack([east, north], axis=1).astype(np.float64)
     valid = np.isfinite(gps).all(axis=1)
     odo_ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
-    nan = np.full(n, np.nan)
-    summary: dict[str, Any] = {
-        "frames": n,
-        "source": SOURCE_NONE,
-        "gps_fixes": int(valid.sum()),
-        "spread_m": round(spread(gps[valid]), 3),
-        "rigid_residual_m": None,
-        "fused_residual_m": None,
-        "odom_scale": None,
-        "compass_used": False,
-        "heading_coverage": 0.0,
-        "reason": None,
-    }
-
-    def raw(reason: str) -> FusionResult:
-        summary["reason"] = reason
-        return FusionResult(nan.copy(), gps[:, 0].copy(), gps[:, 1].copy(), np.full(n, SOURCE_NONE), summary)
-
-    if not odo_ok.all():
-        if not odo_ok.any():
-            return raw("no odometry")
-        # frames without a pose keep the last pose (no motion) and get no heading below
-        filled = np.maximum.accumulate(np.where(odo_ok, np.arange(n), -1))
-        first = int(np.argmax(odo_ok))
-        filled = np.where(filled < 0, first, filled)
-        x, y, yaw = x[filled], y[filled], yaw[filled]
+    summary = _initial_summary(n, gps, valid)
+    if not odo_ok.any():
+        return _raw(gps, summary, "no odometry")
+    x, y, yaw = _hold_last_pose(x, y, yaw, odo_ok)
     odo = np.stack([x, y], axis=1).astype(np.float64)
     yaw = np.asarray(yaw, np.float64)
     if valid.sum() >= config.min_fixes:
@@ -362,28 +340,12 @@ def fuse_trajectory(
         summary["rigid_residual_m"] = round(rigid, 3)
 
     theta0 = sliding_rotation(odo, gps, valid, config) if valid.sum() >= config.min_fixes else None
-    compass = None
-    if compass_enu is not None:
-        c = np.asarray(compass_enu, np.float64)
-        compass = np.where(np.isfinite(c) & odo_ok, c, np.nan)
-        if not np.isfinite(compass).any():
-            compass = None
-    if theta0 is not None and compass is not None:
-        ok = np.isfinite(compass)
-        offset = wrap_angle(compass[ok] - yaw[ok] - theta0[ok])
-        bias = float(np.angle(np.mean(np.exp(1j * offset))))
-        if _circular_rms(offset - bias) > config.compass_max_rms:
-            compass = None
+    compass = _agreeing_compass(compass_enu, yaw, odo_ok, theta0, config)
     if theta0 is None:
         if compass is None:
-            if valid.sum() == 0:
-                return raw("no GPS fix")
-            if valid.sum() < config.min_fixes:
-                return raw(f"{int(valid.sum())} GPS fixes (fewer than {config.min_fixes})")
-            return raw(f"GPS spread {spread(gps[valid]):.1f} m (under {config.min_spread_m:g} m)")
+            return _raw(gps, summary, _why_no_heading(gps, valid, config))
         ok = np.isfinite(compass)
-        offsets = np.unwrap(compass[ok] - yaw[ok])
-        theta0 = np.interp(t, t[ok], offsets)
+        theta0 = np.interp(t, t[ok], np.unwrap(compass[ok] - yaw[ok]))
 
     theta, p, b, scale, cbias = _solve(t, odo, yaw, gps, valid, compass, theta0, config)
     heading = wrap_angle(yaw + theta)
@@ -393,7 +355,9 @@ def fuse_trajectory(
         ok = np.isfinite(compass)  # type: ignore[arg-type]
         rms = _circular_rms(heading[ok] + cbias - compass[ok])  # type: ignore[index]
         if rms > config.compass_max_rms:
-            return raw(f"compass disagrees with the odometry (RMS {np.degrees(rms):.0f} deg), GPS cannot say")
+            return _raw(
+                gps, summary, f"compass disagrees with the odometry (RMS {np.degrees(rms):.0f} deg), GPS cannot say"
+            )
     keep = _near(t, observed, config.max_extrapolate_s) & odo_ok
     heading = np.where(keep, heading, np.nan)
     pos_keep = _near(t, valid, config.max_extrapolate_s) & odo_ok if valid.any() else np.zeros(n, bool)
@@ -411,6 +375,69 @@ def fuse_trajectory(
         far = f"frames more than {config.max_extrapolate_s:g} s from a {what}"
         summary["reason"] = "frames without odometry" if not odo_ok.all() else far
     return FusionResult(heading, e, nn, np.where(np.isfinite(heading), source, SOURCE_NONE), summary)
+
+
+def _initial_summary(n: int, gps: NDArray, valid: NDArray) -> dict[str, Any]:
+    """The trajectory's world-frame summary before fusion: what the fixes are, nothing derived yet."""
+    return {
+        "frames": n,
+        "source": SOURCE_NONE,
+        "gps_fixes": int(valid.sum()),
+        "spread_m": round(spread(gps[valid]), 3),
+        "rigid_residual_m": None,
+        "fused_residual_m": None,
+        "odom_scale": None,
+        "compass_used": False,
+        "heading_coverage": 0.0,
+        "reason": None,
+    }
+
+
+def _raw(gps: NDArray, summary: dict[str, Any], reason: str) -> FusionResult:
+    """No heading: the raw fixes stand as the position, and ``reason`` says why."""
+    n = len(gps)
+    summary["reason"] = reason
+    return FusionResult(np.full(n, np.nan), gps[:, 0].copy(), gps[:, 1].copy(), np.full(n, SOURCE_NONE), summary)
+
+
+def _hold_last_pose(x: NDArray, y: NDArray, yaw: NDArray, odo_ok: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Frames without a pose keep the last pose (no motion; the first pose before any); they get no heading."""
+    if odo_ok.all():
+        return x, y, yaw
+    n = len(odo_ok)
+    filled = np.maximum.accumulate(np.where(odo_ok, np.arange(n), -1))
+    first = int(np.argmax(odo_ok))
+    filled = np.where(filled < 0, first, filled)
+    return x[filled], y[filled], yaw[filled]
+
+
+def _agreeing_compass(
+    compass_enu: NDArray | None, yaw: NDArray, odo_ok: NDArray, theta0: NDArray | None, config: FusionConfig
+) -> NDArray | None:
+    """The compass readings where there is a pose, or None: none at all, or (with a GPS rotation
+    ``theta0``) their offset from it scatters more than ``config.compass_max_rms`` about its mean."""
+    if compass_enu is None:
+        return None
+    c = np.asarray(compass_enu, np.float64)
+    compass = np.where(np.isfinite(c) & odo_ok, c, np.nan)
+    if not np.isfinite(compass).any():
+        return None
+    if theta0 is not None:
+        ok = np.isfinite(compass)
+        offset = wrap_angle(compass[ok] - yaw[ok] - theta0[ok])
+        bias = float(np.angle(np.mean(np.exp(1j * offset))))
+        if _circular_rms(offset - bias) > config.compass_max_rms:
+            return None
+    return compass
+
+
+def _why_no_heading(gps: NDArray, valid: NDArray, config: FusionConfig) -> str:
+    """Why fixes alone cannot give a heading (and there is no compass to stand in)."""
+    if valid.sum() == 0:
+        return "no GPS fix"
+    if valid.sum() < config.min_fixes:
+        return f"{int(valid.sum())} GPS fixes (fewer than {config.min_fixes})"
+    return f"GPS spread {spread(gps[valid]):.1f} m (under {config.min_spread_m:g} m)"
 
 
 def sliding_ok(gps: NDArray, valid: NDArray, config: FusionConfig) -> bool:

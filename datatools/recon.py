@@ -138,6 +138,32 @@ def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
 
 
+@dataclass
+class _ReconRecord:
+    """The arrays of one RECON file that its frames are made of, as stored (one entry per step)."""
+
+    jpegs: list[bytes]
+    stamps: np.ndarray
+    latlong: np.ndarray
+    fixed: np.ndarray
+    position: np.ndarray
+    yaw: np.ndarray
+    cmd_lin: np.ndarray
+    cmd_ang: np.ndarray
+    coll_any: np.ndarray
+    collisions: dict[str, np.ndarray]
+    altitude: np.ndarray
+    compass: np.ndarray
+    """RECON's compass bearing: radians clockwise from north."""
+    illuminance: np.ndarray
+    odo_lin: np.ndarray
+    odo_ang: np.ndarray
+    imu_gyro: np.ndarray
+    imu_acc: np.ndarray
+    lidar: np.ndarray
+    rollout: int
+
+
 def read_trajectory(
     path: str | Path, options: ReconOptions = ReconOptions()
 ) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
@@ -155,87 +181,122 @@ def read_trajectory(
             hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
         ) from err
     with h5:
-        index = _index(h5)
-        image_key = CAMERAS[options.camera]
-        if image_key not in index:
-            raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
-        raw_images = index[image_key][()]
-        n = len(raw_images)
-        if n == 0:
-            raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
-
-        def required(key: str) -> np.ndarray:
-            return _read(index, key, path, n, image_key)
-
-        latlong = required("gps/latlong")
-        fixed = required("gps/is_fixed").astype(bool)
-        position = required("jackal/position")
-        yaw = required("jackal/yaw").astype(np.float64)
-        cmd_lin = required("commands/linear_velocity")
-        cmd_ang = required("commands/angular_velocity")
-        coll_any = required("collision/any").astype(bool)
-        if "aligning_times" not in h5.attrs:
-            raise InputError("missing root attribute", path=path, field="aligning_times")
-        stamps = step_times(h5.attrs["aligning_times"], n, path)
-        jpegs: list[bytes] = []
-        for i in range(n):
-            # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
-            b = bytes(raw_images[i])
-            if not images.is_jpeg(b):
-                raise InputError(
-                    f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
-                    path=path,
-                    field=image_key,
-                    hint="images must be JPEG; pass --on-error skip to leave this file out",
-                )
-            jpegs.append(b)
-        collisions = {k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
-        altitude = _optional(index, "gps/altitude", n)
-        compass = _optional(index, "imu/compass_bearing", n).astype(np.float64)
-        illuminance = _optional(index, "android/illuminance", n)
-        odo_lin = _optional(index, "jackal/linear_velocity", n)
-        odo_ang = _optional(index, "jackal/angular_velocity", n)
-        imu_gyro = _optional(index, "imu/angular_velocity", n, width=3)
-        imu_acc = _optional(index, "imu/linear_acceleration", n, width=3)
-        lidar = _optional(index, "lidar", n, width=360)
-        rollout = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
-
-    lat = np.where(fixed, latlong[:, 0], np.nan).astype(np.float64)
-    lon = np.where(fixed, latlong[:, 1], np.nan).astype(np.float64)
-    x = position[:, 0].astype(np.float64)
-    y = position[:, 1].astype(np.float64)
+        record = _read_record(h5, path, CAMERAS[options.camera])
+    lat = np.where(record.fixed, record.latlong[:, 0], np.nan).astype(np.float64)
+    lon = np.where(record.fixed, record.latlong[:, 1], np.nan).astype(np.float64)
+    x = record.position[:, 0].astype(np.float64)
+    y = record.position[:, 1].astype(np.float64)
     # RECON's compass bearing is clockwise from north (radians); ENU heading is counter-clockwise from east.
-    compass_enu = np.pi / 2 - compass
-    world = trajectory_world_frame(stamps, lat, lon, x, y, yaw, compass_enu, options.world_frame)
-    traj_id = path.stem
-    columns: dict[str, pa.Array] = {
-        "traj_id": pa.array([traj_id] * n, pa.string()),
+    compass_enu = np.pi / 2 - record.compass
+    world = trajectory_world_frame(record.stamps, lat, lon, x, y, record.yaw, compass_enu, options.world_frame)
+    columns = {
+        **_frames_columns(path, record, lat, lon, x, y),
+        **world_columns(world),
+        **_extra_columns(path, record),
+    }
+    return pa.table(columns), world.summary, image_digests(record.jpegs)
+
+
+def _read_record(h5: h5py.File, path: Path, image_key: str) -> _ReconRecord:
+    """Every array a frame needs, checked: the required ones present with one entry per image."""
+    index = _index(h5)
+    if image_key not in index:
+        raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
+    raw_images = index[image_key][()]
+    n = len(raw_images)
+    if n == 0:
+        raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
+
+    def required(key: str) -> np.ndarray:
+        return _read(index, key, path, n, image_key)
+
+    latlong = required("gps/latlong")
+    fixed = required("gps/is_fixed").astype(bool)
+    position = required("jackal/position")
+    yaw = required("jackal/yaw").astype(np.float64)
+    cmd_lin = required("commands/linear_velocity")
+    cmd_ang = required("commands/angular_velocity")
+    coll_any = required("collision/any").astype(bool)
+    if "aligning_times" not in h5.attrs:
+        raise InputError("missing root attribute", path=path, field="aligning_times")
+    return _ReconRecord(
+        stamps=step_times(h5.attrs["aligning_times"], n, path),
+        jpegs=_jpegs(raw_images, path, image_key),
+        latlong=latlong,
+        fixed=fixed,
+        position=position,
+        yaw=yaw,
+        cmd_lin=cmd_lin,
+        cmd_ang=cmd_ang,
+        coll_any=coll_any,
+        collisions={k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS},
+        altitude=_optional(index, "gps/altitude", n),
+        compass=_optional(index, "imu/compass_bearing", n).astype(np.float64),
+        illuminance=_optional(index, "android/illuminance", n),
+        odo_lin=_optional(index, "jackal/linear_velocity", n),
+        odo_ang=_optional(index, "jackal/angular_velocity", n),
+        imu_gyro=_optional(index, "imu/angular_velocity", n, width=3),
+        imu_acc=_optional(index, "imu/linear_acceleration", n, width=3),
+        lidar=_optional(index, "lidar", n, width=360),
+        rollout=int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0]),
+    )
+
+
+def _jpegs(raw_images: np.ndarray, path: Path, image_key: str) -> list[bytes]:
+    """The stored images as JPEG bytes; anything that is not a JPEG is an error naming its step."""
+    jpegs: list[bytes] = []
+    for i in range(len(raw_images)):
+        # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
+        b = bytes(raw_images[i])
+        if not images.is_jpeg(b):
+            raise InputError(
+                f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
+                path=path,
+                field=image_key,
+                hint="images must be JPEG; pass --on-error skip to leave this file out",
+            )
+        jpegs.append(b)
+    return jpegs
+
+
+def _frames_columns(
+    path: Path, record: _ReconRecord, lat: np.ndarray, lon: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> dict[str, pa.Array]:
+    """The dataset's required columns but the world frame's, in the dataset's column order."""
+    n = len(record.jpegs)
+    return {
+        "traj_id": pa.array([path.stem] * n, pa.string()),
         "step": pa.array(np.arange(n, dtype=np.int32)),
-        "timestamp": pa.array(stamps, pa.float64()),
-        "image": pa.array(jpegs, pa.binary()),
+        "timestamp": pa.array(record.stamps, pa.float64()),
+        "image": pa.array(record.jpegs, pa.binary()),
         "lat": pa.array(lat),
         "lon": pa.array(lon),
         "x": pa.array(x),
         "y": pa.array(y),
-        "yaw": pa.array(yaw),
-        "linear_velocity": pa.array(cmd_lin.astype(np.float32)),
-        "angular_velocity": pa.array(cmd_ang.astype(np.float32)),
-        "collision": pa.array(coll_any),
-        **world_columns(world),
-        "gps_altitude": pa.array(altitude.astype(np.float64)),
-        "gps_is_fixed": pa.array(fixed),
-        "compass_bearing": pa.array(compass),
-        "illuminance": pa.array(illuminance.astype(np.float32)),
-        **{f"collision_{k}": pa.array(v) for k, v in collisions.items()},
-        "odom_linear_velocity": pa.array(odo_lin.astype(np.float32)),
-        "odom_angular_velocity": pa.array(odo_ang.astype(np.float32)),
-        "imu_angular_velocity": _fixed_list(imu_gyro, 3),
-        "imu_linear_acceleration": _fixed_list(imu_acc, 3),
-        "lidar": _fixed_list(lidar, 360),
-        "source_file": pa.array([path.name] * n, pa.string()),
-        "rollout_number": pa.array(np.full(n, rollout, np.int32)),
+        "yaw": pa.array(record.yaw),
+        "linear_velocity": pa.array(record.cmd_lin.astype(np.float32)),
+        "angular_velocity": pa.array(record.cmd_ang.astype(np.float32)),
+        "collision": pa.array(record.coll_any),
     }
-    return pa.table(columns), world.summary, image_digests(jpegs)
+
+
+def _extra_columns(path: Path, record: _ReconRecord) -> dict[str, pa.Array]:
+    """The columns only RECON files have, after the world frame's."""
+    n = len(record.jpegs)
+    return {
+        "gps_altitude": pa.array(record.altitude.astype(np.float64)),
+        "gps_is_fixed": pa.array(record.fixed),
+        "compass_bearing": pa.array(record.compass),
+        "illuminance": pa.array(record.illuminance.astype(np.float32)),
+        **{f"collision_{k}": pa.array(v) for k, v in record.collisions.items()},
+        "odom_linear_velocity": pa.array(record.odo_lin.astype(np.float32)),
+        "odom_angular_velocity": pa.array(record.odo_ang.astype(np.float32)),
+        "imu_angular_velocity": _fixed_list(record.imu_gyro, 3),
+        "imu_linear_acceleration": _fixed_list(record.imu_acc, 3),
+        "lidar": _fixed_list(record.lidar, 360),
+        "source_file": pa.array([path.name] * n, pa.string()),
+        "rollout_number": pa.array(np.full(n, record.rollout, np.int32)),
+    }
 
 
 def _read_or_error(path: Path, options: ReconOptions) -> tuple[pa.Table, dict[str, Any], list[bytes]] | RevindError:
