@@ -111,13 +111,13 @@ class Dataset:
 
     def read_images(self, rows: Sequence[int]) -> list[bytes]:
         """JPEG bytes of the frames at global row indices ``rows`` (reads only their row groups)."""
-        rows = np.asarray(rows, dtype=np.int64)
+        wanted = np.asarray(rows, dtype=np.int64)
         offsets = self.shard_offsets()
-        out: list[bytes | None] = [None] * len(rows)
-        shard_of = np.searchsorted(offsets, rows, side="right") - 1
+        out: list[bytes | None] = [None] * len(wanted)
+        shard_of = np.searchsorted(offsets, wanted, side="right") - 1
         for shard in np.unique(shard_of):
             sel = np.nonzero(shard_of == shard)[0]
-            local = rows[sel] - offsets[shard]
+            local = wanted[sel] - offsets[shard]
             with pq.ParquetFile(self.shard_path(int(shard))) as f:
                 groups = sorted({int(r) // ROW_GROUP_ROWS for r in local})
                 cache = {g: f.read_row_group(g, columns=["image"]).column("image") for g in groups}

@@ -216,6 +216,7 @@ class ShardSequenceWriter:
         while start < n:
             if self._writer is None:
                 self._open_shard()
+            assert self._hasher is not None  # opened with the shard
             room = self.max_shard_rows - self._shard_rows
             take = min(room, n - start)
             piece = table.slice(start, take)
@@ -244,6 +245,7 @@ class ShardSequenceWriter:
         table = pa.concat_tables(self._pending)
         cut = table.num_rows if final else (table.num_rows // ROW_GROUP_ROWS) * ROW_GROUP_ROWS
         if cut:
+            assert self._writer is not None  # rows are pending only while a shard is open
             self._writer.write_table(table.slice(0, cut), row_group_size=ROW_GROUP_ROWS)
         rest = table.slice(cut)
         # A copy, not a slice: a slice would keep the whole trajectory's buffers alive until the next flush.
@@ -266,6 +268,7 @@ class ShardSequenceWriter:
         self._writer.close()
         self._writer = None
         self.result.rows.append(self._shard_rows)
+        assert self._hasher is not None  # opened with the shard
         self.result.fingerprints.append(self._hasher.hexdigest())
 
 
@@ -368,32 +371,8 @@ class DatasetWriter:
         segments = [s for s in self._segments if s.num_trajectories]
         if not segments:
             raise DatasetError("no frames to write", path=self.path, hint="check the sources")
-        for a, b in zip(segments, segments[1:], strict=False):
-            if b.first_traj <= a.last_traj:
-                raise DatasetError(
-                    f"trajectory {b.first_traj!r} comes after {a.last_traj!r}: frames must be sorted by traj_id",
-                    path=self.path,
-                    field="traj_id",
-                )
-            if b.image_size != segments[0].image_size:
-                raise DatasetError(
-                    f"image size {b.image_size} differs from the dataset's {segments[0].image_size}",
-                    path=self.path,
-                    field="image",
-                    hint="convert sources of one camera resolution into one dataset",
-                )
-        schema = segments[0].schema
-        for seg in segments[1:]:
-            if not seg.schema.equals(schema):
-                raise DatasetError("segments have different columns", path=self.path, field="columns")
-        shards, rows, fps = [], [], []
-        for seg in segments:
-            for tmp_name, n, fp in zip(seg.shards, seg.rows, seg.fingerprints, strict=True):
-                final = shard_name(len(shards))
-                os.rename(self.frames_dir / tmp_name, self.frames_dir / final)
-                shards.append(final)
-                rows.append(n)
-                fps.append(fp)
+        schema, image_size = self._check_segments(segments)
+        shards, rows, fps = self._rename_shards(segments)
         meta = DatasetMeta(
             name=self.name,
             num_frames=int(sum(rows)),
@@ -402,7 +381,7 @@ class DatasetWriter:
             shard_rows=rows,
             shard_fingerprints=fps,
             fingerprint=hashlib.sha256("".join(fps).encode()).hexdigest(),
-            image={"width": segments[0].image_size[0], "height": segments[0].image_size[1], "encoding": "jpeg"},
+            image={"width": image_size[0], "height": image_size[1], "encoding": "jpeg"},
             columns={f.name: str(f.type) for f in schema},
             sources=self.sources,
             origin=list(self.origin) if self.origin is not None else None,
@@ -411,4 +390,44 @@ class DatasetWriter:
             created_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             converter=self.converter,
         )
+        assert self._tmp is not None  # inside the with block, as frames_dir checked
         atomic_write_json(self._tmp / META_FILE, meta.to_json())
+
+    def _check_segments(self, segments: list[SegmentResult]) -> tuple[pa.Schema, tuple[int, int]]:
+        """The dataset's schema and image size: segments must follow in traj_id order and agree on both."""
+        first = segments[0]
+        # a segment that wrote a trajectory has its ids, schema and image size
+        assert first.schema is not None and first.image_size is not None
+        for a, b in zip(segments, segments[1:], strict=False):
+            assert a.last_traj is not None and b.first_traj is not None
+            if b.first_traj <= a.last_traj:
+                raise DatasetError(
+                    f"trajectory {b.first_traj!r} comes after {a.last_traj!r}: frames must be sorted by traj_id",
+                    path=self.path,
+                    field="traj_id",
+                )
+            if b.image_size != first.image_size:
+                raise DatasetError(
+                    f"image size {b.image_size} differs from the dataset's {first.image_size}",
+                    path=self.path,
+                    field="image",
+                    hint="convert sources of one camera resolution into one dataset",
+                )
+        for seg in segments[1:]:
+            if seg.schema is None or not seg.schema.equals(first.schema):
+                raise DatasetError("segments have different columns", path=self.path, field="columns")
+        return first.schema, first.image_size
+
+    def _rename_shards(self, segments: list[SegmentResult]) -> tuple[list[str], list[int], list[str]]:
+        """Rename every segment's shards, in order, to the dataset's ``part-NNNNN.parquet``."""
+        shards: list[str] = []
+        rows: list[int] = []
+        fps: list[str] = []
+        for seg in segments:
+            for tmp_name, n, fp in zip(seg.shards, seg.rows, seg.fingerprints, strict=True):
+                final = shard_name(len(shards))
+                os.rename(self.frames_dir / tmp_name, self.frames_dir / final)
+                shards.append(final)
+                rows.append(n)
+                fps.append(fp)
+        return shards, rows, fps
