@@ -112,7 +112,7 @@ class RewardSetLink:
         """Whether ``dataset`` still holds this reward set with the same key (not recomputed since)."""
         if self.name not in dataset.column_set_names("rewards"):
             return False
-        return dataset.column_set_meta("rewards", self.name).get("key") == self.key
+        return dataset.column_set("rewards", self.name).key == self.key
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ def iql_json(ds: Dataset) -> dict:
         "config": {"seed": 3},
         "reward_names": ["grass"],
         "head_names": ["grass", "distance"],
-        "rewards": {"grass": {"params": {"test": "grass"}, "key": ds.column_set_meta("rewards", "grass")["key"]}},
+        "rewards": {"grass": {"params": {"test": "grass"}, "key": ds.column_set("rewards", "grass").key}},
         "dataset": {"path": str(ds.path), "fingerprint": ds.fingerprint, "num_frames": ds.num_frames, "name": "toy"},
         "max_training_rho": 4.5,
         "encoder_from": {"run": "/somewhere/base", "fingerprint": "ab" * 32},
