@@ -38,6 +38,8 @@ def _common(p: argparse.ArgumentParser, *, workers_default: str = "all cores") -
 
 
 def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
+    from labelers.hsv import PRESETS
+
     p = label_sub.add_parser(
         "hsv",
         help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
@@ -45,7 +47,7 @@ def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
         "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
     )
     _common(p)
-    p.add_argument("--preset", choices=["grass", "sunny"], default=None, help="start from a ReViND preset")
+    p.add_argument("--preset", choices=list(PRESETS), default=None, help="start from a ReViND preset")
     p.add_argument("--lower", type=_triple, default=None, metavar="H,S,V", help="inclusive lower HSV bound")
     p.add_argument("--upper", type=_triple, default=None, metavar="H,S,V", help="inclusive upper HSV bound")
     p.add_argument(

@@ -27,10 +27,9 @@ import numpy as np
 
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
+from datatools.paper_rewards import LABELLED_REWARDS, PAPER_REWARDS
 from datatools.recon import convert_recon
 from datatools.synth.build import drive_files
-
-REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
 
 
 @dataclass(frozen=True)
@@ -133,10 +132,10 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
             files = drive_files(synth_dir, split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
-        for label in ("grass", "sunny"):
+        for label in LABELLED_REWARDS:
             _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
-        for name, spec in REWARD_SPECS.items():
-            _cli(["reward", str(path), "--name", name, "--spec", spec])
+        for name in LABELLED_REWARDS:
+            _cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
     _stage("labels and rewards done", started)
 
     run_dir = out / "run"

@@ -15,25 +15,14 @@ The pieces, each in its own module:
 """
 
 from datatools.synth.camera import Camera, CameraConfig, Exposure
-from datatools.synth.oracle import (
-    DISTANCE_REWARD,
-    GRASS_REWARD,
-    SUNNY_REWARD,
-    cost_to_go,
-    optimal_path,
-    optimal_paths,
-    path_stats,
-)
+from datatools.synth.oracle import cost_to_go, optimal_path, optimal_paths, path_stats
 from datatools.synth.sim import Observation, SimEnv
 from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
 
 __all__ = [
-    "DISTANCE_REWARD",
     "GRASS",
-    "GRASS_REWARD",
     "PARKING",
     "PAVEMENT",
-    "SUNNY_REWARD",
     "TERRAIN_NAMES",
     "Camera",
     "CameraConfig",

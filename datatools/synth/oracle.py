@@ -3,9 +3,9 @@
 Reward. ``terrain_reward`` is a linear per-step reward over indicator features of a cell, written as a
 dict: ``"base"`` (added everywhere) plus any of ``"grass"``, ``"pavement"``, ``"parking"`` (the terrain
 class), ``"sunny"``, ``"shade"`` (the sun mask). The per-step reward of a cell is ``base`` plus the
-values of the features that hold there: ``{"base": -1}`` is the distance reward, ``{"base": -1,
-"grass": 0.75}`` the paper's grass reward ``-1 + 0.75 * grass``, ``{"base": -1, "sunny": 0.75}`` the sunny
-one. It must be strictly negative everywhere (``k(s) > 0``).
+values of the features that hold there. The paper's rewards are ``PAPER_REWARDS[name].terrain``
+(:mod:`datatools.paper_rewards`): ``{"base": -1.0}`` is the distance reward, ``{"base": -1.0, "grass":
+0.75}`` the grass reward ``-1 + 0.75*grass``. It must be strictly negative everywhere (``k(s) > 0``).
 
 Graph. Free cells are those farther than the robot radius from every obstacle cell
 (:meth:`World.blocked`), 8-connected (diagonal moves allowed). Moving between neighbours a and b costs
@@ -30,9 +30,6 @@ from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
 NOMINAL_STEP_M = 0.28  # 1.0 m/s at 3.6 Hz
 DEFAULT_RADIUS_M = 0.3
 FEATURES = ("base", "grass", "pavement", "parking", "sunny", "shade")
-DISTANCE_REWARD: dict[str, float] = {"base": -1.0}
-GRASS_REWARD: dict[str, float] = {"base": -1.0, "grass": 0.75}
-SUNNY_REWARD: dict[str, float] = {"base": -1.0, "sunny": 0.75}
 _NEIGHBOURS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0)))
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
+from datatools.paper_rewards import PAPER_REWARDS
 from planner.evaluation.errors import EvaluationError
 from planner.evaluation.log import EpisodeLog, episode_key
 from planner.evaluation.methods import METHODS, episodes_for
@@ -191,7 +192,7 @@ def ensure_baselines(
 def sample_site_pairs(graph: Any, world: Any, settings: EvalSettings, site: int) -> list[dict[str, Any]]:
     """``pairs_per_bin`` start/goal node pairs per bin, each connected in every reward's graph, with the
     start pose on free ground and the true straight-line and shortest (oracle) distances."""
-    from datatools.synth.oracle import DISTANCE_REWARD, GRASS_REWARD, SUNNY_REWARD, optimal_paths
+    from datatools.synth.oracle import optimal_paths
     from planner.navigation.episodes import connected_pairs
     from planner.navigation.synth_env import free_start
 
@@ -213,8 +214,8 @@ def sample_site_pairs(graph: Any, world: Any, settings: EvalSettings, site: int)
                 "goal_xy": [float(v) for v in goal_xy],
                 "straight_line_m": float(np.hypot(*(goal_xy - start[:2]))),
             }
-            for key, terrain in (("distance", DISTANCE_REWARD), ("grass", GRASS_REWARD), ("sunny", SUNNY_REWARD)):
-                best = optimal_paths(world, start[:2], goal_xy[None, :], terrain)[0]
+            for key, paper in PAPER_REWARDS.items():
+                best = optimal_paths(world, start[:2], goal_xy[None, :], paper.terrain)[0]
                 row[f"oracle_{key}"] = (
                     None if best is None else {"length_m": best[4], "grass": best[2], "sunny": best[3]}
                 )

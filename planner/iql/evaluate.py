@@ -38,6 +38,7 @@ from scipy.stats import spearmanr
 from tqdm import tqdm
 
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE, PAPER_REWARDS
 from datatools.synth.errors import SynthInputError
 from planner.geometry import relative_goal
 from planner.iql.errors import RunError, TrainingInputError
@@ -46,11 +47,6 @@ from planner.iql.run import TrainedRun
 from planner.iql.sampler import DISTANCE_HEAD
 
 DETOUR_RATIO = 1.3
-ORACLE_REWARDS: dict[str, dict[str, float]] = {
-    "distance": {"base": -1.0},
-    "grass": {"base": -1.0, "grass": 0.75},
-    "sunny": {"base": -1.0, "sunny": 0.75},
-}
 
 
 @dataclass
@@ -205,7 +201,7 @@ def sample_detour_pairs(
         world = worlds[str(gt["world_id"][g])]
         searched += 1
         try:
-            field = cost_to_go(world, xy[g], ORACLE_REWARDS["distance"], limit=_search_limit(max_rho))
+            field = cost_to_go(world, xy[g], PAPER_REWARDS[DISTANCE].terrain, limit=_search_limit(max_rho))
         except SynthInputError:  # a goal frame in collision, off the free space
             continue
         rc = world.world_to_cell(xy[near])
@@ -283,13 +279,13 @@ def evaluate_values(
     """
     synth_dir = Path(synth_dir)
     if rewards is None:
-        rewards = {h: h for h in run.head_names if h in ORACLE_REWARDS}
+        rewards = {h: h for h in run.head_names if h in PAPER_REWARDS}
     for head, oracle in rewards.items():
         if head not in run.head_names:
             raise RunError(f"no head {head!r}", path=run.run_dir, field="reward")
-        if oracle not in ORACLE_REWARDS:
+        if oracle not in PAPER_REWARDS:
             raise TrainingInputError(
-                f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(ORACLE_REWARDS)}"
+                f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(PAPER_REWARDS)}"
             )
     gt = ground_truth_for(dataset, synth_dir)
     max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
@@ -321,14 +317,14 @@ def evaluate_values(
     sets = {"random": pairs, "detour": detour_set}
     scored: dict[str, dict[str, np.ndarray]] = {}
     for name, ps in sets.items():
-        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit, worlds=worlds)
+        dist = oracle_costs(synth_dir, ps, PAPER_REWARDS[DISTANCE].terrain, progress, limit=limit, worlds=worlds)
         scored[name] = {"distance": dist, "path_m": dist * _nominal_step()}
     for head, oracle in rewards.items():
         out: dict[str, Any] = {"oracle": oracle}
         for name, ps in sets.items():
-            cost = scored[name]["distance"] if oracle == "distance" else None
+            cost = scored[name]["distance"] if oracle == DISTANCE else None
             if cost is None:
-                cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit, worlds=worlds)
+                cost = oracle_costs(synth_dir, ps, PAPER_REWARDS[oracle].terrain, progress, limit=limit, worlds=worlds)
             path_m = scored[name]["path_m"]
             ok = np.isfinite(cost) & np.isfinite(path_m)
             f = feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0]
@@ -336,7 +332,7 @@ def evaluate_values(
             rho = ps.rho
             if name == "random":
                 detour = ok & (path_m >= DETOUR_RATIO * rho)
-                reference = start_terrain_reference(ps, ORACLE_REWARDS[oracle], worlds)
+                reference = start_terrain_reference(ps, PAPER_REWARDS[oracle].terrain, worlds)
                 priced = ok.any() and np.ptp(reference[ok] / rho[ok]) > 0  # not where cost is uniform
                 reference_partial = partial_spearman(reference[ok], cost[ok], rho[ok]) if priced else float("nan")
                 out.update(

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE, PAPER_REWARDS
 from planner.graph.errors import GraphError
 from planner.navigation.navigator import Observation
 
@@ -68,11 +69,11 @@ class SynthEnv:
     def shortest_path_m(self, latlon: tuple[float, float]) -> float:
         """Length of the shortest collision-free path from the episode's start to ``latlon`` (the oracle)."""
         from datatools.synth.errors import SynthInputError
-        from datatools.synth.oracle import DISTANCE_REWARD, optimal_path
+        from datatools.synth.oracle import optimal_path
 
         goal = self.world.latlon_to_world(np.asarray(latlon, dtype=np.float64))
         try:
-            return float(optimal_path(self.world, self.start_xy, goal, DISTANCE_REWARD)[4])
+            return float(optimal_path(self.world, self.start_xy, goal, PAPER_REWARDS[DISTANCE].terrain)[4])
         except SynthInputError:
             return float(np.hypot(*(goal - self.start_xy)))
 

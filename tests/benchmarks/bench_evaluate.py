@@ -22,9 +22,9 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from datatools.dataset import Dataset  # noqa: E402
+from datatools.paper_rewards import PAPER_REWARDS  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
 from planner.cli import build_parser  # noqa: E402
-from planner.demo import REWARD_SPECS  # noqa: E402
 from planner.evaluation.harness import PRESETS, Site, evaluate, with_overrides  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def label(path: Path) -> None:
     for name in ("grass", "sunny"):
         if name not in have:
             cli(["label", "hsv", str(path), "--preset", name, "--name", name, "--workers", "2"])
-            cli(["reward", str(path), "--name", name, "--spec", REWARD_SPECS[name]])
+            cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
 
 
 def world_files(synth: Path, world: dict[str, Any], kind: str) -> list[Path]:

@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from datatools.dataset import Dataset  # noqa: E402
-from datatools.synth import oracle  # noqa: E402
+from datatools.paper_rewards import PAPER_REWARDS  # noqa: E402
 from datatools.synth.world import World  # noqa: E402
 from planner.demo import SETTINGS, format_table, route_table  # noqa: E402
 from planner.graph import build  # noqa: E402
@@ -54,7 +54,7 @@ def oracle_graph(demo: Path, graph, world: World, out: Path) -> np.ndarray:
     nodes = build.select_nodes(frames, cfg)
     if len(nodes) != len(graph.east):
         raise SystemExit(f"{demo}: the graph has {len(graph.east)} nodes, node selection now gives {len(nodes)}")
-    terrain = {"distance": oracle.DISTANCE_REWARD, "grass": oracle.GRASS_REWARD, "sunny": oracle.SUNNY_REWARD}
+    terrain = {name: reward.terrain for name, reward in PAPER_REWARDS.items()}
     model = OracleCosts(world, true_xy, nodes.heading, terrain)
     # goal vectors are formed in the graph's east/north; the double finds the goal node in that frame
     model.xy = np.column_stack([nodes.east, nodes.north])

@@ -22,6 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from datatools.paper_rewards import PAPER_REWARDS  # noqa: E402
 from datatools.synth import oracle  # noqa: E402
 from datatools.synth.build import run_synth  # noqa: E402
 from datatools.synth.camera import Camera, Exposure  # noqa: E402
@@ -77,10 +78,10 @@ def main() -> None:
     line("render+JPEG 640x480 frames/s (1 core)", j640, 20, "frames/s")
 
     t = time.perf_counter()
-    oracle.oracle_graph(world, oracle.GRASS_REWARD)
+    oracle.oracle_graph(world, PAPER_REWARDS["grass"].terrain)
     t_graph = time.perf_counter() - t
     t = time.perf_counter()
-    oracle.cost_to_go(world, np.array([200.0, 200.0]), oracle.GRASS_REWARD)
+    oracle.cost_to_go(world, np.array([200.0, 200.0]), PAPER_REWARDS["grass"].terrain)
     t_dij = time.perf_counter() - t
     print(f"oracle 1600x1600: graph build {t_graph:.2f} s, one single-source Dijkstra {t_dij:.2f} s")
 
@@ -117,8 +118,8 @@ def main() -> None:
         dist = np.linalg.norm(cand - s, axis=1)
         far = cand[(dist > 110) & (dist < 420)][:8]
         for d, g in zip(
-            oracle.optimal_paths(world, s, far, oracle.DISTANCE_REWARD),
-            oracle.optimal_paths(world, s, far, oracle.GRASS_REWARD),
+            oracle.optimal_paths(world, s, far, PAPER_REWARDS["distance"].terrain),
+            oracle.optimal_paths(world, s, far, PAPER_REWARDS["grass"].terrain),
             strict=True,
         ):
             if d is not None and g is not None and 150 <= d[4] <= 500:

@@ -32,10 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from datatools.atomic import atomic_write_json  # noqa: E402
 from datatools.dataset import Dataset  # noqa: E402
+from datatools.paper_rewards import PAPER_REWARDS  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
 from datatools.synth.build import drive_files  # noqa: E402
 from planner.cli import build_parser  # noqa: E402
-from planner.demo import REWARD_SPECS  # noqa: E402
 from planner.iql.evaluate import evaluate_values  # noqa: E402
 from planner.iql.run import load_run  # noqa: E402
 
@@ -68,7 +68,7 @@ def prepare(out: Path, synth_preset: str, started: float) -> None:
     for label in ("grass", "sunny"):
         if label not in have:
             cli(["label", "hsv", str(train), "--preset", label, "--name", label, "--workers", "2"])
-            cli(["reward", str(train), "--name", label, "--spec", REWARD_SPECS[label]])
+            cli(["reward", str(train), "--name", label, "--spec", PAPER_REWARDS[label].expression])
 
 
 def run_name(cost: float, seed: int, steps: int | None) -> str:

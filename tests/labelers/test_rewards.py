@@ -151,3 +151,12 @@ def test_unknown_and_stale_labels(ds: Dataset, tmp_path: Path) -> None:
 def test_spec_json_round_trip() -> None:
     spec = parse_spec("-1 + 0.75*grass", fill={"grass": 0.0})
     assert RewardSpec.from_json(spec.to_json()) == spec
+
+
+def test_the_paper_rewards_are_valid_specs() -> None:
+    from datatools.paper_rewards import PAPER_REWARDS
+
+    for reward in PAPER_REWARDS.values():
+        spec = parse_spec(reward.expression)
+        assert spec.labels == [label for label, _ in reward.weights]
+        assert spec.bounds()[1] == reward.base + sum(max(w, 0.0) for _, w in reward.weights) < 0

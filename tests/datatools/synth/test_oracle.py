@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from datatools.paper_rewards import PAPER_REWARDS
 from datatools.synth import oracle
 from datatools.synth.errors import SynthInputError
 from datatools.synth.world import GRASS, World
@@ -65,7 +66,7 @@ def astar(cost_per_m: np.ndarray, free: np.ndarray, cell_m: float, start: tuple,
     return math.inf
 
 
-@pytest.mark.parametrize("reward", [oracle.DISTANCE_REWARD, oracle.GRASS_REWARD, oracle.SUNNY_REWARD])
+@pytest.mark.parametrize("reward", [reward.terrain for reward in PAPER_REWARDS.values()])
 def test_oracle_cost_equals_independent_astar(world: World, reward: dict) -> None:
     free = ~inflate_brute_force(world.solid_height > 0, RADIUS / world.m_per_cell)
     assert np.array_equal(free, ~world.blocked(RADIUS))
@@ -101,8 +102,8 @@ def test_grass_reward_prefers_grass_and_pays_for_it_in_length(world: World) -> N
     rng = np.random.default_rng(3)
     a = world.cell_to_world(free[rng.integers(len(free))])
     goals = world.cell_to_world(free[rng.integers(len(free), size=6)])
-    dist = oracle.optimal_paths(world, a, goals, oracle.DISTANCE_REWARD)
-    grass = oracle.optimal_paths(world, a, goals, oracle.GRASS_REWARD)
+    dist = oracle.optimal_paths(world, a, goals, PAPER_REWARDS["distance"].terrain)
+    grass = oracle.optimal_paths(world, a, goals, PAPER_REWARDS["grass"].terrain)
     for d, g in zip(dist, grass, strict=True):
         assert g[2] >= d[2] - 1e-9  # grass fraction
         assert g[4] >= d[4] - 1e-9  # length
@@ -114,7 +115,7 @@ def test_reward_must_be_negative_and_known(world: World) -> None:
     with pytest.raises(SynthInputError):
         oracle.reward_raster(world, {"base": -1.0, "lava": 0.5})
     with pytest.raises(SynthInputError):
-        oracle.cost_to_go(world, np.array([-50.0, -50.0]), oracle.DISTANCE_REWARD)
+        oracle.cost_to_go(world, np.array([-50.0, -50.0]), PAPER_REWARDS["distance"].terrain)
 
 
 def test_distance_and_grass_routes_differ_on_heldout_worlds() -> None:
@@ -128,8 +129,8 @@ def test_distance_and_grass_routes_differ_on_heldout_worlds() -> None:
         cand = world.cell_to_world(free[rng.integers(len(free), size=400)])
         far = cand[(np.linalg.norm(cand - s, axis=1) > 110) & (np.linalg.norm(cand - s, axis=1) < 420)][:8]
         for d, g in zip(
-            oracle.optimal_paths(world, s, far, oracle.DISTANCE_REWARD),
-            oracle.optimal_paths(world, s, far, oracle.GRASS_REWARD),
+            oracle.optimal_paths(world, s, far, PAPER_REWARDS["distance"].terrain),
+            oracle.optimal_paths(world, s, far, PAPER_REWARDS["grass"].terrain),
             strict=True,
         ):
             if d is not None and g is not None and 150 <= d[4] <= 500:
@@ -142,8 +143,8 @@ def test_a_limited_search_agrees_with_the_full_one_up_to_its_limit(world: World)
     goal = np.array([world.size_m / 2, world.size_m / 2])
     free = ~world.blocked(oracle.DEFAULT_RADIUS_M)
     goal = np.asarray(world.cell_to_world(np.unravel_index(oracle.nearest_free_cell(world, goal, free), free.shape)))
-    full = oracle.cost_to_go(world, goal, oracle.GRASS_REWARD)
-    near = oracle.cost_to_go(world, goal, oracle.GRASS_REWARD, limit=10.0)
+    full = oracle.cost_to_go(world, goal, PAPER_REWARDS["grass"].terrain)
+    near = oracle.cost_to_go(world, goal, PAPER_REWARDS["grass"].terrain, limit=10.0)
     inside = full <= 10.0
     assert inside.sum() > 100 and np.isfinite(full).sum() > 5 * inside.sum()
     np.testing.assert_array_equal(near[inside], full[inside])

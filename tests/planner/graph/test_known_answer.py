@@ -16,6 +16,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from datatools.paper_rewards import PAPER_REWARDS
 from planner.geometry import value_from_steps
 from planner.graph.build import GraphConfig, NodeSet, build_graph
 from planner.graph.search import shortest_path
@@ -102,7 +103,7 @@ def test_graph_routes_with_true_costs_match_the_raster_oracle() -> None:
     world = synth_world.World.generate(11, size_m=48)
     rng = np.random.default_rng(0)
     nodes = _nodes(world, rng)
-    rewards = {"distance": oracle.DISTANCE_REWARD, "grass": oracle.GRASS_REWARD}
+    rewards = {"distance": PAPER_REWARDS["distance"].terrain, "grass": PAPER_REWARDS["grass"].terrain}
     model = OracleCosts(world, np.column_stack([nodes.east, nodes.north]), nodes.heading, rewards)
     features = np.arange(len(nodes), dtype=np.float32)[:, None]
     k_min = {"grass": 0.25}
