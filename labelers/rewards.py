@@ -3,8 +3,7 @@
 The ``reward`` column is float32 and strictly negative on every frame. meta.json keeps the spec, its
 bounds (interval arithmetic over labels in [0, 1]), the observed range, and every label set it read
 with that set's key and frames fingerprint; a reward set is current only while those label sets are
-unchanged. Trainers read it with ``Dataset.read_column_set("rewards", name)`` and its facts with
-:func:`load_reward`.
+unchanged. Trainers and planners read a set, its values and its facts with :func:`load_reward`.
 """
 
 from __future__ import annotations
@@ -14,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+from numpy.typing import NDArray
 
 from datatools.dataset import Dataset
 from labelers.engine import RunResult, run_column_set, slice_rows
@@ -25,29 +25,43 @@ VERSION = 1
 
 
 @dataclass(frozen=True)
-class RewardInfo:
-    """What a trainer or planner needs to know about a reward set."""
+class RewardSet:
+    """A reward set read back: its per-frame values and what a trainer or planner needs to know."""
 
     name: str
-    spec: RewardSpec
-    bounds: tuple[float, float]
-    """Interval-arithmetic bounds of r(s) over labels in [0, 1]; ``-bounds[1]`` is a guaranteed k_min."""
-    observed: tuple[float, float]
-    """Smallest and largest reward actually written."""
-    labels: dict[str, dict[str, Any]]
+    values: NDArray[np.float32]
+    """The reward r(s) of every frame, row-aligned with the frames."""
+    meta: dict[str, Any]
+    """The set's meta.json as written."""
+
+    @property
+    def spec(self) -> RewardSpec | None:
+        """The spec it was computed from; None for a set written without one."""
+        return RewardSpec.from_json(self.meta["spec"]) if "spec" in self.meta else None
+
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """Interval-arithmetic bounds of r(s) over labels in [0, 1]; ``-bounds[1]`` is a guaranteed k_min."""
+        bounds = self.meta.get("bounds")
+        return None if bounds is None else (float(bounds[0]), float(bounds[1]))
+
+    @property
+    def labels(self) -> dict[str, dict[str, Any]]:
+        """The label sets it was computed from, by name, with each one's key and frames fingerprint."""
+        return dict(self.meta.get("labels") or {})
 
     @property
     def k_min(self) -> float:
-        """Smallest per-step cost k(s) = -r(s) over the frames (> 0)."""
-        return -self.observed[1]
+        """Smallest per-step cost k(s) = -r(s) over the frames (> 0 for a valid set)."""
+        return float(-np.max(self.values))
 
     @property
     def k_max(self) -> float:
-        return -self.observed[0]
+        return float(-np.min(self.values))
 
 
-def load_reward(dataset: Dataset, name: str) -> RewardInfo:
-    """The spec and facts of ``rewards/<name>/`` (refuses a set made from other frames)."""
+def load_reward(dataset: Dataset, name: str) -> RewardSet:
+    """``rewards/<name>/``: its values and facts (refuses a set made from other frames)."""
     meta = dataset.column_set_meta("rewards", name)
     if meta.get("frames_fingerprint") != dataset.fingerprint:
         raise LabelSetError(
@@ -56,13 +70,9 @@ def load_reward(dataset: Dataset, name: str) -> RewardInfo:
             field="frames_fingerprint",
             hint="re-run `revind reward` with --force",
         )
-    return RewardInfo(
-        name=name,
-        spec=RewardSpec.from_json(meta["spec"]),
-        bounds=(float(meta["bounds"][0]), float(meta["bounds"][1])),
-        observed=(float(meta["observed"]["min"]), float(meta["observed"]["max"])),
-        labels=dict(meta["labels"]),
-    )
+    column = dataset.read_column_set("rewards", name, ["reward"]).column("reward")
+    values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float32)
+    return RewardSet(name=name, values=values, meta=meta)
 
 
 def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, Any]]:

@@ -18,6 +18,7 @@ import pyarrow as pa
 from scipy.spatial import cKDTree
 
 from datatools.dataset import Dataset
+from labelers.rewards import load_reward
 from planner.geometry import relative_goal, value_from_steps
 from planner.graph.errors import GraphError
 from planner.graph.model import DISTANCE_GRAPH, EDGE_COST_MODES, ValueModel, edge_costs
@@ -450,9 +451,9 @@ def reward_floors(dataset: Dataset, rewards: Iterable[str], given: dict[str, flo
         if r == DISTANCE_GRAPH:
             continue
         if r in have:
-            values = dataset.read_column_set("rewards", r, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
-            per_frame[r] = values.astype(np.float64)
-            floors[r] = float(-np.max(values))
+            reward = load_reward(dataset, r)
+            per_frame[r] = reward.values.astype(np.float64)
+            floors[r] = reward.k_min
         if r in given:
             floors[r] = float(given[r])
         if r in floors and not floors[r] > 0:

@@ -33,6 +33,7 @@ from tqdm import tqdm
 from datatools.atomic import atomic_npy, atomic_write_bytes
 from datatools.dataset import Dataset
 from datatools.threads import keeps_torch_threads
+from labelers.rewards import load_reward
 from planner.iql.config import IQLConfig
 from planner.iql.errors import TrainingInputError
 from planner.iql.frames_cache import cache_dir, frames_for
@@ -356,9 +357,8 @@ def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.n
                 field="reward",
                 hint="name the reward set otherwise",
             )
-        meta = dataset.column_set_meta("rewards", name)
-        values = dataset.read_column_set("rewards", name, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
-        values = np.asarray(values, dtype=np.float32)
+        reward = load_reward(dataset, name)
+        values, meta = reward.values, reward.meta
         if not np.all(np.isfinite(values)) or not np.all(values < 0):
             raise TrainingInputError(
                 "rewards must be finite and strictly negative",
