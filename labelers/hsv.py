@@ -17,21 +17,14 @@ pixels it covers, which is what libjpeg's DCT scaling approximates too).
 
 Decoding (``decode``): ``full`` decodes every JPEG at full size and resizes; ``reduced`` lets libjpeg
 decode at 1/2, 1/4 or 1/8 scale (the largest that still covers the working size) and resizes that,
-which takes 2.6x less time than a full decode on the RECON sample's frames (1/8 scale) but is not
-pixel-identical; ``auto`` (default) uses reduced decoding only where it gives the same answer: it
-decodes reduced, and decodes again at full size every frame whose in-range
-count lies within ``verify_margin`` (default 0.1 of the region's pixels) of the threshold. Measured on
-the 42 real RECON frames of the bundled sample (640x480, ``area``): the reduced count differs from the
-full one by at most 17 of 336 pixels (0.051) at 64x48, 24/1376 at 128x96, 39/2120 at 160x120, so a
-margin of 0.1 leaves room by a factor of two; plain ``reduced`` flips 1 grass label of 42 at 64x48,
-``auto`` none. On 847 synthetic-world frames rendered at 640x480 (``revind synth --preset tiny
---image-size 640x480``) the largest difference is 19/336 (0.057) at 64x48, 33/1376 at 128x96 and
-76/2120 at 160x120; plain ``reduced`` flips 1 of 847 labels, ``auto`` none (re-decoding 41 grass and
-14 sunny frames in full). On the synthetic demo preset (160x120 source, 1/2 scale) 16/336, ``auto``
-100% on 1000 frames. ``python -m labelers.hsv DATASET`` prints this measurement for any dataset.
-``auto`` decodes in full when the interpolation is not ``area`` (a full-size ``linear`` resize samples
-a few source pixels per working pixel, which a reduced decode does not reproduce) or when no reduction
-fits, and always for ``output="fraction"``, whose values would differ slightly.
+which is faster but not pixel-identical; ``auto`` (default) uses reduced decoding only where it gives
+the same answer: it decodes reduced, and decodes again at full size every frame whose in-range count
+lies within ``verify_margin`` (a fraction of the region's pixels) of the threshold. The margin must
+exceed the largest reduced-vs-full count difference; ``python -m labelers.hsv DATASET`` measures that
+difference and both modes' label agreement for any dataset. ``auto`` decodes in full when the
+interpolation is not ``area`` (a full-size ``linear`` resize samples a few source pixels per working
+pixel, which a reduced decode does not reproduce) or when no reduction fits, and always for
+``output="fraction"``, whose values would differ slightly.
 
 Labelling a shard is a pure function of (frames, :class:`HsvConfig`): see :func:`label_shard`.
 """

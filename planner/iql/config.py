@@ -128,22 +128,17 @@ def paper_preset() -> IQLConfig:
 
 
 def cpu_preset() -> IQLConfig:
-    """Sized for a 2-core CPU: three rewards plus the distance head in about ten minutes.
+    """Sized for a 2-core CPU: three rewards plus the distance head in minutes, not hours.
 
     Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02, 6000 steps and goals 10..25 steps
     ahead, so that steps x polyak = 120 ≥ 25 (values propagate over the whole goal horizon). One torch
-    thread: with two, torch spins on a loaded 2-core machine (0.5 vs 3.3 steps/s at load ~9). Measured:
-    13.4 steps/s on a quiet machine (3 rewards + distance: ~7.5 min for 6000 steps). 6000 rather than 3000
-    steps: on the demo world the grass head's within-ρ-bin Spearman against the oracle rose from 0.10 to
-    0.47 (partial Spearman given ρ 0.06 -> 0.49; ``revind eval-values`` measures it).
+    thread: with two, torch spins on a loaded 2-core machine.
 
-    Collision cost C = 30 rather than the default 1 / (1 - γ) = 100. A crash still costs more than any goal
-    this preset trains on (at most ``(1 - γ^25) / (1 - γ)`` = 22.2 under −1 per step), but no longer
-    dominates the critic: with C = 100 and batches of 64 the rare −100 targets (0.65% of samples) go with a
-    Q loss of 50-120 per head (3-7 with C = 30) and, through the shared encoder, the values drift down over
-    training (distance head mean V −20 at 6000 steps, −28.5 at 20,000; −15 with C = 30 at 6000). On the
-    bench set's held-out traversal frames (``tests/benchmarks/bench_values.py``) the grass head's partial
-    Spearman given ρ: C = 100, seeds 0/1/2: 0.04 / 0.71 / 0.05; C = 30: 0.73 / 0.76 / 0.76.
+    Collision cost C = 30 rather than the default 1 / (1 - γ) = 100: a crash still costs more than any
+    goal this preset trains on (at most ``(1 - γ^25) / (1 - γ)`` = 22.2 under −1 per step), but the rare
+    −C targets no longer dominate the critic of small batches and, through the shared encoder, drag the
+    values down over training. ``revind eval-values`` and ``tests/benchmarks/bench_values.py`` measure
+    the value ranking these choices give.
     """
     return IQLConfig(
         encoder_channels=(8, 16, 16),
