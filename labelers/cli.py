@@ -134,7 +134,7 @@ def _manual(args: argparse.Namespace) -> int:
 
 
 def _add_classifier(label_sub: argparse._SubParsersAction) -> None:
-    from labelers.classifier import ClassifierConfig
+    from labelers.classifier.config import ClassifierConfig
 
     d = ClassifierConfig()
     p = label_sub.add_parser(
@@ -167,7 +167,9 @@ def _add_classifier(label_sub: argparse._SubParsersAction) -> None:
 
 
 def _classifier(args: argparse.Namespace) -> int:
-    from labelers.classifier import ClassifierConfig, run_classifier, run_classifier_from
+    from labelers.classifier.config import ClassifierConfig
+    from labelers.classifier.labeler import run_classifier
+    from labelers.classifier.stored import run_classifier_from
 
     if args.weights_from:
         ds = Dataset(args.dataset)

@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from datatools.dataset import Dataset
-from labelers.classifier import binary_metrics
+from labelers.classifier.evaluation import binary_metrics
 from labelers.errors import LabelInputError
 
 

@@ -32,7 +32,9 @@ from datatools.dataset import Dataset  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
 from datatools.synth.cli import main as revind_synth  # noqa: E402
 from labelers import hsv  # noqa: E402
-from labelers.classifier import ClassifierConfig, binary_metrics, run_classifier, split_trajectories  # noqa: E402
+from labelers.classifier.config import ClassifierConfig  # noqa: E402
+from labelers.classifier.evaluation import binary_metrics, split_trajectories  # noqa: E402
+from labelers.classifier.labeler import run_classifier  # noqa: E402
 from labelers.frames import FrameIndex  # noqa: E402
 from labelers.manual import run_manual  # noqa: E402
 from labelers.report import format_report, label_report, load_truth  # noqa: E402

@@ -43,10 +43,10 @@ def test_keeps_torch_threads_undoes_what_the_function_sets(two_threads: None) ->
 
 
 def test_the_commands_that_set_threads_are_scoped() -> None:
-    from labelers import classifier
+    from labelers.classifier import labeler
     from planner.graph import cli as graph_cli
     from planner.iql import train
     from planner.navigation import cli as navigation_cli
 
-    for fn in (train.train, graph_cli._graph_build, navigation_cli.navigate_command, classifier._train_and_stage):
+    for fn in (train.train, graph_cli._graph_build, navigation_cli.navigate_command, labeler._train_and_stage):
         assert getattr(fn, "__wrapped__", None) is not None, fn

@@ -12,18 +12,11 @@ import pyarrow as pa
 import pytest
 
 from datatools.dataset import Dataset
-from labelers.classifier import (
-    MODEL_FILE,
-    TRAINING_FRAMES_FILE,
-    ClassifierConfig,
-    binary_metrics,
-    decode_frames,
-    load_classifier,
-    predict,
-    run_classifier,
-    run_classifier_from,
-    split_trajectories,
-)
+from labelers.classifier.config import ClassifierConfig
+from labelers.classifier.evaluation import binary_metrics, split_trajectories
+from labelers.classifier.labeler import MODEL_FILE, TRAINING_FRAMES_FILE, run_classifier
+from labelers.classifier.network import decode_frames, predict
+from labelers.classifier.stored import load_classifier, run_classifier_from
 from labelers.errors import ClassifierError, LabelSetError
 from labelers.label_studio import export_tasks, suggest
 from planner.cli import main

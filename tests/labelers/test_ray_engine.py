@@ -17,7 +17,8 @@ import pytest
 from datatools.dataset import Dataset
 from datatools.engines import EngineConfig
 from labelers import hsv
-from labelers.classifier import ClassifierConfig, run_classifier
+from labelers.classifier.config import ClassifierConfig
+from labelers.classifier.labeler import run_classifier
 from labelers.engine import run_column_set
 from tests.labelers.helpers import grass_pattern_dataset
 
