@@ -233,11 +233,11 @@ def _add_export_tasks(label_sub: argparse._SubParsersAction) -> None:
 
 
 def _export_tasks(args: argparse.Namespace) -> int:
-    from labelers.frames import FrameIndex, select_frames
+    from labelers.frames import FrameIndex, selected_rows
     from labelers.label_studio import export_tasks
 
     ds = Dataset(args.dataset)
-    rows = select_frames(FrameIndex.of(ds), args.frames)
+    rows = selected_rows(FrameIndex.of(ds), args.frames)
     predictions = None
     if args.predictions:
         p = ds.read_column_set("labels", args.predictions, ["value"]).column("value").to_numpy()

@@ -71,7 +71,7 @@ class FrameIndex:
         return f"the dataset's trajectories are {sample}"
 
 
-def select_frames(index: FrameIndex, selection: str | None) -> NDArray[np.int64]:
+def selected_rows(index: FrameIndex, selection: str | None) -> NDArray[np.int64]:
     """Sorted global rows of the frames that ``selection`` names (see the module docstring)."""
     if selection is None or selection.strip() in ("", "all"):
         return np.arange(index.num_frames, dtype=np.int64)

@@ -11,7 +11,7 @@ import pytest
 from datatools.dataset import Dataset
 from datatools.errors import OutputExistsError
 from labelers.errors import LabelInputError
-from labelers.frames import FrameIndex, select_frames
+from labelers.frames import FrameIndex, selected_rows
 from labelers.label_studio import export_tasks
 from labelers.manual import run_manual
 from tests.labelers.helpers import grass_pattern_dataset
@@ -161,24 +161,24 @@ def test_broken_json_names_its_line(ds: Dataset, tmp_path: Path) -> None:
 
 def test_frame_selections(ds: Dataset, tmp_path: Path) -> None:
     index = FrameIndex.of(ds)
-    assert select_frames(index, None).tolist() == list(range(36))
-    assert select_frames(index, "traj01:2-4").tolist() == [14, 15, 16]
-    assert select_frames(index, "every:5").tolist() == [0, 5, 10, 12, 17, 22, 24, 29, 34]
-    assert select_frames(index, "traj02,traj00:0-0").tolist() == [0, *range(24, 36)]
-    r = select_frames(index, "random:10:3")
-    assert len(r) == 10 and r.tolist() == select_frames(index, "random:10:3").tolist()
+    assert selected_rows(index, None).tolist() == list(range(36))
+    assert selected_rows(index, "traj01:2-4").tolist() == [14, 15, 16]
+    assert selected_rows(index, "every:5").tolist() == [0, 5, 10, 12, 17, 22, 24, 29, 34]
+    assert selected_rows(index, "traj02,traj00:0-0").tolist() == [0, *range(24, 36)]
+    r = selected_rows(index, "random:10:3")
+    assert len(r) == 10 and r.tolist() == selected_rows(index, "random:10:3").tolist()
     csv_file = tmp_path / "sel.csv"
     csv_file.write_text("traj_id,step,probability\ntraj02,1,0.5\ntraj00,11,0.4\n")
-    assert select_frames(index, f"@{csv_file}").tolist() == [11, 25]
+    assert selected_rows(index, f"@{csv_file}").tolist() == [11, 25]
     for bad in ("nope", "every:0", "traj00:3", "traj00:5-20", "random:x"):
         with pytest.raises(LabelInputError) as err:
-            select_frames(index, bad)
+            selected_rows(index, bad)
         assert err.value.field == "frames"
 
 
 def test_export_tasks_round_trip(ds: Dataset, tmp_path: Path) -> None:
     index = FrameIndex.of(ds)
-    rows = select_frames(index, "every:4")
+    rows = selected_rows(index, "every:4")
     out = tmp_path / "tasks"
     res = export_tasks(ds, "sidewalk", out, rows)
     assert res.tasks == len(rows) == 9
