@@ -27,7 +27,7 @@ import numpy as np
 
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
-from datatools.paper_rewards import LABELLED_REWARDS, PAPER_REWARDS
+from datatools.paper_rewards import DISTANCE, LABELLED_REWARDS, PAPER_REWARDS
 from datatools.recon import convert_recon
 from datatools.synth.build import drive_files
 
@@ -214,7 +214,6 @@ def _run_status(run_dir: Path) -> str | None:
 
 def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.episodes import connected_pairs, planned_route_truth
@@ -226,7 +225,7 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
     node_xy = true_node_positions(graph, synth) if synth is not None else None
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     pairs = connected_pairs(graph, rewards, settings.pairs, rng, settings.bins)
     return planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
 
@@ -234,7 +233,6 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
 def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     """Closed-loop episodes (``revind navigate``'s) on a few connected pairs, the same under every reward."""
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.cli import run_episodes
@@ -242,7 +240,7 @@ def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> l
 
     graph = load_graph(graph_dir)
     model = load_model_for(graph)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     rng = np.random.default_rng(settings.seed + 1)
     pairs = connected_pairs(graph, rewards, settings.closed_loop_pairs, rng, settings.closed_loop_bins)
     return run_episodes(Planner(graph, model), model, World.load(world_file), pairs, rewards, seed=settings.seed)
@@ -272,9 +270,7 @@ def _plan_endpoints(
 
 def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per reward, over the pairs every reward could plan: mean route length and true fractions."""
-    from planner.graph.model import DISTANCE_GRAPH
-
-    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE_GRAPH, r))
+    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE, r))
     by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
     for r in rows:
         if r.get("planned"):
@@ -292,12 +288,12 @@ def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "true_grass_fraction": float(np.mean([m["grass_fraction"] for m in mine])) if mine else None,
             "true_sunny_fraction": float(np.mean([m["sun_fraction"] for m in mine])) if mine else None,
         }
-        if mine and rw != DISTANCE_GRAPH:
+        if mine and rw != DISTANCE:
             entry["grass_gain_over_distance"] = float(
-                np.mean([p[rw]["grass_fraction"] - p[DISTANCE_GRAPH]["grass_fraction"] for p in common])
+                np.mean([p[rw]["grass_fraction"] - p[DISTANCE]["grass_fraction"] for p in common])
             )
             entry["sunny_gain_over_distance"] = float(
-                np.mean([p[rw]["sun_fraction"] - p[DISTANCE_GRAPH]["sun_fraction"] for p in common])
+                np.mean([p[rw]["sun_fraction"] - p[DISTANCE]["sun_fraction"] for p in common])
             )
         table["rewards"][rw] = entry
     return table

@@ -28,12 +28,11 @@ from typing import Any
 import numpy as np
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
-from datatools.paper_rewards import PAPER_REWARDS
+from datatools.paper_rewards import DISTANCE, PAPER_REWARDS
 from planner.evaluation.errors import EvaluationError
 from planner.evaluation.log import EpisodeLog, episode_key
 from planner.evaluation.methods import METHODS, episodes_for
 from planner.evaluation.tables import BINS, report
-from planner.graph.model import DISTANCE_GRAPH
 
 NOMINAL_STEP_M = 0.28
 TRAIL_POINTS = 400
@@ -50,7 +49,7 @@ class EvalSettings:
     """Start/goal pairs per distance bin and site; every method and reward drives all of them."""
     bins: tuple[tuple[str, float, float], ...] = BINS
     methods: tuple[str, ...] = tuple(METHODS)
-    rewards: tuple[str, ...] = (DISTANCE_GRAPH, "grass", "sunny")
+    rewards: tuple[str, ...] = (DISTANCE, "grass", "sunny")
     seed: int = 0
     step_factor: float = 3.0
     """Step limit = step_factor x the true shortest path / 0.28 m + 60 steps."""
@@ -197,7 +196,7 @@ def sample_site_pairs(graph: Any, world: Any, settings: EvalSettings, site: int)
     from planner.navigation.synth_env import free_start
 
     rng = np.random.default_rng((settings.seed, site))
-    rewards = [r for r in graph.rewards if r in set(settings.rewards) | {DISTANCE_GRAPH}]
+    rewards = [r for r in graph.rewards if r in set(settings.rewards) | {DISTANCE}]
     pairs: list[dict[str, Any]] = []
     for name, lo, hi in settings.bins:
         for a, b in connected_pairs(graph, rewards, settings.pairs_per_bin, rng, ((lo, hi),)):

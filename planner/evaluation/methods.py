@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from planner.graph.model import DISTANCE_GRAPH
+from datatools.paper_rewards import DISTANCE
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class Method:
 
     def graph_reward(self, reward: str) -> str:
         """The graph (reward name) the navigator plans on; flat methods still localize the goal with it."""
-        return DISTANCE_GRAPH if self.graph == "distance" else reward
+        return DISTANCE if self.graph == "distance" else reward
 
 
 METHODS: dict[str, Method] = {
@@ -59,7 +59,7 @@ def episodes_for(methods: list[str], rewards: list[str]) -> list[tuple[str, str]
     out = []
     for reward in rewards:
         for name in methods:
-            if reward == DISTANCE_GRAPH and name != "ReViND":
+            if reward == DISTANCE and name != "ReViND":
                 continue
             out.append((name, reward))
     return out

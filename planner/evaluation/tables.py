@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE
 from planner.evaluation import paper
 from planner.evaluation.methods import FLAT, GRAPH, METHODS
-from planner.graph.model import DISTANCE_GRAPH
 
 BINS: tuple[tuple[str, float, float], ...] = (("easy", 0.0, 50.0), ("medium", 50.0, 150.0), ("hard", 150.0, 500.0))
 UTILITY_FIELD = {"grass": "grass_fraction", "sunny": "sun_fraction"}
@@ -52,7 +52,7 @@ def cell(records: list[dict[str, Any]], utility: str | None) -> dict[str, Any]:
 def table1(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """ReViND under each reward: SPL, E R_grass, E R_sun (and the episode count)."""
     out: dict[str, dict[str, Any]] = {}
-    for reward in (DISTANCE_GRAPH, "grass", "sunny"):
+    for reward in (DISTANCE, "grass", "sunny"):
         rows = [r for r in records if r["method"] == "ReViND" and r["reward"] == reward]
         if not rows:
             continue
@@ -114,7 +114,7 @@ def ordering(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 }
             )
     t1 = table1(records)
-    for reward, column in ((DISTANCE_GRAPH, "spl"), ("grass", "grass"), ("sunny", "sunny")):
+    for reward, column in ((DISTANCE, "spl"), ("grass", "grass"), ("sunny", "sunny")):
         values = {r: row[column] for r, row in t1.items() if row[column] is not None}
         others = [v for r, v in values.items() if r != reward]
         holds = None if reward not in values or not others else values[reward] > max(others)

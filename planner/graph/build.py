@@ -18,10 +18,11 @@ import pyarrow as pa
 from scipy.spatial import cKDTree
 
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
 from labelers.rewards import load_reward
 from planner.geometry import relative_goal, value_from_steps
 from planner.graph.errors import GraphError
-from planner.graph.model import DISTANCE_GRAPH, EDGE_COST_MODES, ValueModel, edge_costs
+from planner.graph.model import EDGE_COST_MODES, ValueModel, edge_costs
 from planner.graph.prune import prune_edges
 
 KIND_TEMPORAL = 0
@@ -254,7 +255,7 @@ class BuildResult:
     nodes: NodeSet
     features: np.ndarray
     edges: dict[str, EdgeSet]
-    """Reward name (the run's, plus :data:`DISTANCE_GRAPH`) -> pruned edges."""
+    """Reward name (the run's, plus :data:`DISTANCE`) -> pruned edges."""
     stats: dict[str, Any]
     config: GraphConfig
     radius_m: float
@@ -344,7 +345,7 @@ def build_graph(
         keys = cand[:, 0] * len(nodes) + cand[:, 1]
         tkeys = temporal[:, 0] * len(nodes) + temporal[:, 1] if len(temporal) else np.zeros(0, np.int64)
         cand = cand[~np.isin(keys, tkeys)]
-    graph_rewards = [r for r in rewards if r != DISTANCE_GRAPH]
+    graph_rewards = [r for r in rewards if r != DISTANCE]
     nt = len(temporal)
     # The distance head decides which pairs become edges; the value heads run only on those.
     both = np.concatenate([temporal, cand])
@@ -362,8 +363,8 @@ def build_graph(
     d = heads["steps"].copy()
     if nt:
         d[:nt] = _recorded_steps(nodes)
-    all_graphs = [*graph_rewards, DISTANCE_GRAPH]
-    k_all = {**k_min, DISTANCE_GRAPH: 1.0}
+    all_graphs = [*graph_rewards, DISTANCE]
+    k_all = {**k_min, DISTANCE: 1.0}
     edges: dict[str, EdgeSet] = {}
     stats: dict[str, Any] = {
         "nodes": len(nodes),
@@ -374,7 +375,7 @@ def build_graph(
         "graphs": {},
     }
     for r in all_graphs:
-        vr = None if r == DISTANCE_GRAPH else heads[f"v:{r}"]
+        vr = None if r == DISTANCE else heads[f"v:{r}"]
         cost = edge_costs(d, vr, heads["v_dist"], k_all[r], config.edge_cost)
         temporal_source = "model"
         if nt and recorded_costs and r in recorded_costs and config.edge_cost == "undiscounted":
@@ -448,7 +449,7 @@ def reward_floors(dataset: Dataset, rewards: Iterable[str], given: dict[str, flo
     per_frame: dict[str, np.ndarray] = {}
     have = set(dataset.rewards())
     for r in rewards:
-        if r == DISTANCE_GRAPH:
+        if r == DISTANCE:
             continue
         if r in have:
             reward = load_reward(dataset, r)
@@ -472,7 +473,7 @@ def build_from_dataset(
     """Nodes from ``dataset``'s traversals, features once per node, then :func:`build_graph`."""
     config = config or GraphConfig()
     rewards = list(rewards) if rewards else list(model.reward_names)
-    unknown = [r for r in rewards if r not in model.reward_names and r != DISTANCE_GRAPH]
+    unknown = [r for r in rewards if r not in model.reward_names and r != DISTANCE]
     if unknown:
         raise GraphError(
             f"the run has no value head for {unknown} (it has {model.reward_names})",

@@ -11,9 +11,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-DISTANCE_GRAPH = "distance"
-"""Name of the graph whose edge costs come from the distance head (reward -1 per step)."""
-
 EDGE_COST_MODES = ("undiscounted", "neg-v")
 
 

@@ -17,9 +17,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from datatools.paper_rewards import DISTANCE
 from planner.geometry import relative_goal
 from planner.graph.errors import GraphError, NoRouteError, QueryError
-from planner.graph.model import DISTANCE_GRAPH, ValueModel, edge_costs
+from planner.graph.model import ValueModel, edge_costs
 from planner.graph.plan import Join, Plan, Waypoint
 from planner.graph.storage import Graph, RewardGraph
 
@@ -125,7 +126,7 @@ class Planner:
         if near.size == 0:
             return near, d, d
         v_dist = model.distance_value(rep, goals)
-        v_r = None if reward == DISTANCE_GRAPH else model.value(rep, goals, reward)
+        v_r = None if reward == DISTANCE else model.value(rep, goals, reward)
         k_min = float(self.graph.meta["k_min"][reward])
         return near, edge_costs(d, v_r, v_dist, k_min, self.graph.meta["edge_cost"]), d
 

@@ -44,7 +44,6 @@ from planner.geometry import relative_goal
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
 from planner.iql.run import TrainedRun
-from planner.iql.sampler import DISTANCE_HEAD
 
 DETOUR_RATIO = 1.3
 
@@ -367,7 +366,7 @@ def evaluate_values(
                         }
                     )
         report["heads"][head] = out
-    report["distance_head_is"] = DISTANCE_HEAD
+    report["distance_head_is"] = DISTANCE
     return report
 
 

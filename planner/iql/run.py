@@ -36,12 +36,12 @@ import numpy as np
 import torch
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
+from datatools.paper_rewards import DISTANCE
 from planner.geometry import steps_from_value
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError
 from planner.iql.frames_cache import decode_frames, resize_bgr
 from planner.iql.networks import IQLModel, build_model
-from planner.iql.sampler import DISTANCE_HEAD
 
 RUN_FORMAT = "revind-iql-run"
 RUN_VERSION = 1
@@ -224,8 +224,8 @@ class TrainedRun:
         runs it. fBC: its one filtered reward (None runs it too); another reward is refused.
         """
         if self.method == IQL_METHOD:
-            return reward or DISTANCE_HEAD
-        if self.method == "bc" or reward is None or reward == DISTANCE_HEAD:
+            return reward or DISTANCE
+        if self.method == "bc" or reward is None or reward == DISTANCE:
             return self.head_names[0]
         return reward
 
@@ -258,7 +258,7 @@ class TrainedRun:
 
     def distance_value(self, features: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """V of the distance head (reward −1 per step): ``-(1-γ^d)/(1-γ)`` for d steps."""
-        return self.value(features, goals, DISTANCE_HEAD)
+        return self.value(features, goals, DISTANCE)
 
     def steps(self, features: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """Step estimate ``d = ln(1 + (1-γ)V_dist) / ln γ`` (finite, ≥ 0)."""

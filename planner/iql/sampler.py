@@ -25,12 +25,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
 from planner.geometry import relative_goal, to_robot_frame
 from planner.iql.config import IQLConfig
 from planner.iql.errors import TrainingInputError
 
-DISTANCE_HEAD = "distance"
-"""Name of the head trained with reward −1 per step in every run."""
 POSE_COLUMNS = {"odometry": ("x", "y", "yaw"), "gps": ("east", "north", "heading")}
 
 
@@ -126,10 +125,10 @@ class GoalSampler:
         self.first, self.last = segment_bounds(data.traj_id, valid)
         self.head_names = [name for name in rewards]
         if with_distance_head:
-            self.head_names.append(DISTANCE_HEAD)
+            self.head_names.append(DISTANCE)
         table = np.empty((n, len(self.head_names)), dtype=np.float32)
         for k, name in enumerate(self.head_names):
-            table[:, k] = -1.0 if name == DISTANCE_HEAD else np.asarray(rewards[name], dtype=np.float32)
+            table[:, k] = -1.0 if name == DISTANCE else np.asarray(rewards[name], dtype=np.float32)
         self.reward_table = table
         frames = np.arange(n)
         # A trajectory's last frame can be reached too (its s' is itself, unused under mask 0); without

@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from datatools.atomic import atomic_npy, atomic_write_bytes
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
 from datatools.threads import keeps_torch_threads
 from labelers.rewards import load_reward
 from planner.iql.config import IQLConfig
@@ -50,7 +51,7 @@ from planner.iql.run import (
     save_checkpoint,
     write_run_meta,
 )
-from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, RelabelledBatch, TrajectoryData, random_crop
+from planner.iql.sampler import GoalSampler, RelabelledBatch, TrajectoryData, random_crop
 
 
 @dataclass
@@ -351,9 +352,9 @@ def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.n
         raise TrainingInputError(f"reward names repeat: {list(names)}", field="reward")
     rewards, specs = {}, {}
     for name in names:
-        if name == DISTANCE_HEAD:
+        if name == DISTANCE:
             raise TrainingInputError(
-                f"{DISTANCE_HEAD!r} is the built-in head (reward -1 per step) of every run",
+                f"{DISTANCE!r} is the built-in head (reward -1 per step) of every run",
                 field="reward",
                 hint="name the reward set otherwise",
             )

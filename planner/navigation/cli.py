@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE
 from datatools.threads import keeps_torch_threads
 from planner.graph.errors import GraphError
-from planner.graph.model import DISTANCE_GRAPH
 from planner.graph.search import Planner
 from planner.navigation.episodes import (
     _fmt,
@@ -141,7 +141,7 @@ def navigate_command(args: argparse.Namespace) -> int:
     world = load_world(args.world)
     planner = Planner(graph, model)
     rewards = args.reward or graph.rewards
-    rewards = [DISTANCE_GRAPH] + [r for r in rewards if r != DISTANCE_GRAPH] if DISTANCE_GRAPH in rewards else rewards
+    rewards = [DISTANCE] + [r for r in rewards if r != DISTANCE] if DISTANCE in rewards else rewards
     pairs = connected_pairs(graph, rewards, args.pairs, np.random.default_rng(args.seed), bins)
     if args.plans_only:
         return _plans_only(planner, world, pairs, rewards, out, args.json)
@@ -207,7 +207,7 @@ def format_report(report: dict[str, Any]) -> str:
             )
         for reward, gain in part["reward_after_driving"].items():
             lines.append(
-                f"{reward:<10} driven vs {DISTANCE_GRAPH} on {gain['pairs']} pairs both reached: grass "
+                f"{reward:<10} driven vs {DISTANCE} on {gain['pairs']} pairs both reached: grass "
                 f"{_signed(gain['grass_gain'])}, sun {_signed(gain['sun_gain'])}"
             )
     hops = report.get("hops")
@@ -282,8 +282,8 @@ def _plans_only(
         print(json.dumps(summary, indent=2))
     else:
         for reward, s in summary.items():
-            gain_g, gain_s = s.get(f"grass_gain_over_{DISTANCE_GRAPH}"), s.get(f"sun_gain_over_{DISTANCE_GRAPH}")
-            gains = "" if gain_g is None else f"; vs {DISTANCE_GRAPH}: grass {gain_g:+.2f}, sun {gain_s:+.2f}"
+            gain_g, gain_s = s.get(f"grass_gain_over_{DISTANCE}"), s.get(f"sun_gain_over_{DISTANCE}")
+            gains = "" if gain_g is None else f"; vs {DISTANCE}: grass {gain_g:+.2f}, sun {gain_s:+.2f}"
             print(
                 f"{reward:<12} {s['pairs']} routes, mean {s['mean_length_m']:.0f} m, grass "
                 f"{s['mean_grass_fraction']:.2f}, sun {s['mean_sun_fraction']:.2f}{gains}"

@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE
 from planner.graph.errors import QueryError
-from planner.graph.model import DISTANCE_GRAPH
 from planner.graph.search import Planner
 
 DISTANCE_BINS_M = ((0.0, 50.0), (50.0, 150.0), (150.0, 500.0))
@@ -124,7 +124,7 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
     return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))}
 
 
-def reward_after_driving(results: list[dict[str, Any]], baseline: str = DISTANCE_GRAPH) -> dict[str, Any]:
+def reward_after_driving(results: list[dict[str, Any]], baseline: str = DISTANCE) -> dict[str, Any]:
     """Per reward: on the pairs where both it and ``baseline`` succeeded, the mean driven grass and sun
     fractions minus the baseline's (does the reward still show once the route is driven?)."""
     ok: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
@@ -190,7 +190,7 @@ def planned_route_truth(
     return rows
 
 
-def compare_routes(rows: list[dict[str, Any]], baseline: str = DISTANCE_GRAPH) -> dict[str, Any]:
+def compare_routes(rows: list[dict[str, Any]], baseline: str = DISTANCE) -> dict[str, Any]:
     """Per reward: mean true fractions, and the mean gain over the baseline's route on the same pairs."""
     by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
     for r in rows:

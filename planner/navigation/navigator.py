@@ -37,9 +37,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE
 from planner.geometry import relative_goal
 from planner.graph.errors import QueryError
-from planner.graph.model import DISTANCE_GRAPH, ValueModel
+from planner.graph.model import ValueModel
 from planner.graph.search import Planner
 
 
@@ -412,7 +413,7 @@ class Navigator:
             return 0.0, math.copysign(0.6 * self.config.max_angular, bearing)
         if self.pursuit:
             return self.tracker.command(straight_waypoints(goal))
-        policy_reward = None if self.reward == DISTANCE_GRAPH else self.reward
+        policy_reward = None if self.reward == DISTANCE else self.reward
         action = np.asarray(self.policy.policy(feats, goal[None, :], policy_reward))[0]
         return self.tracker.command(action)
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from datatools.paper_rewards import DISTANCE
 from planner.iql.config import IQLConfig
 from planner.iql.errors import TrainingInputError
-from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, TrajectoryData, random_crop, segment_bounds
+from planner.iql.sampler import GoalSampler, TrajectoryData, random_crop, segment_bounds
 
 
 def straight_line(lengths: list[int], collision_at: dict[int, list[int]] | None = None) -> TrajectoryData:
@@ -57,7 +58,7 @@ def test_terminal_samples_have_zero_reward_and_mask() -> None:
     reward = np.full(40, -0.25, np.float32)
     sampler = GoalSampler(straight_line([40]), {"grass": reward}, cfg)
     b = sampler.sample(np.random.default_rng(1), 2000)
-    assert sampler.head_names == ["grass", DISTANCE_HEAD]
+    assert sampler.head_names == ["grass", DISTANCE]
     assert (b.reward[b.reached] == 0).all() and (b.mask[b.reached] == 0).all()
     assert (b.reward[~b.reached, 0] == -0.25).all() and (b.reward[~b.reached, 1] == -1.0).all()
     assert (b.mask[~b.reached] == 1).all()
