@@ -500,7 +500,7 @@ class DatasetView:
         return self.columns["timestamp"]
 
 
-def select_frames(dataset: Dataset, traj: Sequence[str] | None = None) -> DatasetView:
+def dataset_view(dataset: Dataset, traj: Sequence[str] | None = None) -> DatasetView:
     """Scalar columns of every frame, or only of trajectories ``traj`` (no images read)."""
     table = dataset.read_columns(list(FRAME_COLUMNS))
     cols = {name: table.column(name).to_numpy(zero_copy_only=False) for name in FRAME_COLUMNS}
@@ -963,7 +963,7 @@ def log_dataset(
             path=ds.path,
             field="--color-by",
         )
-    view = select_frames(ds, traj)
+    view = dataset_view(ds, traj)
     truth_path = _ground_truth_path(ds, ground_truth)
     truth = read_ground_truth(truth_path, view, keep_pose=True) if truth_path is not None else {}
     plots = plan_concept_plots(label_names, [c for c in truth if c not in GROUND_TRUTH_POSE])

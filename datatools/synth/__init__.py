@@ -16,7 +16,7 @@ The pieces, each in its own module:
 
 from datatools.synth.camera import Camera, CameraConfig, Exposure
 from datatools.synth.oracle import cost_to_go, optimal_path, optimal_paths, path_stats
-from datatools.synth.sim import Observation, SimEnv
+from datatools.synth.sim import SimEnv, SimObservation
 from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
 
 __all__ = [
@@ -27,8 +27,8 @@ __all__ = [
     "Camera",
     "CameraConfig",
     "Exposure",
-    "Observation",
     "SimEnv",
+    "SimObservation",
     "World",
     "WorldConfig",
     "cost_to_go",

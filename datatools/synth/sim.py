@@ -5,7 +5,7 @@
 >>> obs = env.step(1.0, 0.2)                 # linear m/s, angular rad/s, for one ~0.28 s step
 >>> obs = env.step_towards(np.array([25.0, 31.0]))   # one pure-pursuit step to a world point
 
-Each :class:`Observation` has the JPEG (as a robot would record it), GPS lat/lon with the same noise
+Each :class:`SimObservation` has the JPEG (as a robot would record it), GPS lat/lon with the same noise
 model as the recorded drives (NaN during a dropout), the compass heading (ENU radians CCW from east),
 the collision flag, and the true pose for scoring. After a collision the robot stays where it touched;
 further steps may drive it away.
@@ -25,7 +25,7 @@ from datatools.synth.world import World
 
 
 @dataclass
-class Observation:
+class SimObservation:
     jpeg: bytes
     lat: float
     lon: float
@@ -62,7 +62,7 @@ class SimEnv:
         self.outside = False
         self._gps_bias = np.zeros(2)
 
-    def reset(self, pose: np.ndarray) -> Observation:
+    def reset(self, pose: np.ndarray) -> SimObservation:
         pose = np.asarray(pose, np.float64)
         if pose.shape != (3,):
             raise SynthInputError("pose must be (x, y, yaw)", field="pose")
@@ -78,7 +78,7 @@ class SimEnv:
         self._gps_bias = self.rng.normal(0, self.sensors.gps_bias_init_m, 2)
         return self.observe()
 
-    def step(self, linear: float, angular: float, dt: float | None = None) -> Observation:
+    def step(self, linear: float, angular: float, dt: float | None = None) -> SimObservation:
         """Apply a velocity command for one step (default: a random 0.25 / 0.30 s like RECON)."""
         dt = float(self.rng.choice(self.robot.step_dt)) if dt is None else float(dt)
         res = unicycle_step(self.world, self.pose, linear, angular, dt, self.robot)
@@ -88,7 +88,7 @@ class SimEnv:
         self._gps_bias = gps_bias_step(self._gps_bias, self.rng, self.sensors)
         return self.observe()
 
-    def step_towards(self, target_xy: np.ndarray, speed: float = 1.0, lookahead_m: float = 1.4) -> Observation:
+    def step_towards(self, target_xy: np.ndarray, speed: float = 1.0, lookahead_m: float = 1.4) -> SimObservation:
         """One pure-pursuit step towards a world point (slows down and turns on the spot when it is behind)."""
         tx, ty = (float(v) for v in np.asarray(target_xy)[:2])
         dist = math.hypot(tx - self.pose[0], ty - self.pose[1])
@@ -99,12 +99,12 @@ class SimEnv:
             v, w = 0.0, math.copysign(self.robot.max_angular, alpha)
         return self.step(v, w)
 
-    def observe(self) -> Observation:
+    def observe(self) -> SimObservation:
         gps_ok = self.rng.random() >= self.sensors.gps_dropout_prob * 0.05
         noisy = self.pose[:2] + self._gps_bias + self.rng.normal(0, self.sensors.gps_sigma_m, 2)
         lat, lon = self.world.world_to_latlon(noisy) if gps_ok else (math.nan, math.nan)
         heading = float(wrap_angle(self.pose[2] + self.rng.normal(0, self.sensors.compass_sigma)))
-        return Observation(
+        return SimObservation(
             jpeg=self.camera.render_jpeg(self.world, self.pose, self.exposure),
             lat=float(lat),
             lon=float(lon),

@@ -117,9 +117,10 @@ def goal_in_view(goal_vec: np.ndarray, hfov_deg: float) -> np.ndarray:
     return np.abs(phi) <= hfov_deg / 2.0
 
 
-def sample_pairs(
+def sample_frame_pairs(
     gt: Mapping[str, np.ndarray], goals: int, starts_per_goal: int, min_rho: float, max_rho: float, seed: int = 0
 ) -> Pairs:
+    """Start/goal frame pairs: up to ``starts_per_goal`` starts ``min_rho..max_rho`` m from each goal, same world."""
     rng = np.random.default_rng(seed)
     xy = np.stack([gt["x"], gt["y"]], 1)
     n = len(xy)
@@ -289,7 +290,7 @@ def evaluate_values(
     gt = ground_truth_for(dataset, synth_dir)
     max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
     limit = _search_limit(max_rho)
-    pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    pairs = sample_frame_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
     worlds = SynthWorlds(synth_dir)
     detour_set, searched = sample_detour_pairs(
         synth_dir,
