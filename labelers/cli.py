@@ -44,7 +44,9 @@ def _add_hsv(label_sub: argparse._SubParsersAction) -> None:
         "hsv",
         help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
         description="Label each frame 1 when more than FRACTION of the region's pixels are within the HSV "
-        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
+        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: "
+        + "; ".join(f"{name} = {config.describe_bounds()}" for name, config in PRESETS.items())
+        + ".",
     )
     _common(p)
     p.add_argument("--preset", choices=list(PRESETS), default=None, help="start from a ReViND preset")

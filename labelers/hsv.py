@@ -121,6 +121,18 @@ class HsvConfig:
             raise LabelInputError(f"unknown output {self.output!r}", field="output", hint="binary or fraction")
         return self
 
+    def describe_bounds(self) -> str:
+        """The bounds that restrict anything, e.g. ``H 28..86, S >= 50``."""
+        parts = []
+        for channel, lo, hi, top in zip("HSV", self.lower, self.upper, (179, 255, 255), strict=True):
+            if lo > 0 and hi < top:
+                parts.append(f"{channel} {lo}..{hi}")
+            elif lo > 0:
+                parts.append(f"{channel} >= {lo}")
+            elif hi < top:
+                parts.append(f"{channel} <= {hi}")
+        return ", ".join(parts) or "every pixel"
+
     def region_pixels(self) -> tuple[int, int, int, int]:
         """(row0, row1, col0, col1), half-open, in the working image."""
         w, h = self.size

@@ -63,6 +63,12 @@ def test_region_pixels_follow_revind_integer_rule() -> None:
     assert hsv.preset("grass", size=(160, 120)).region_pixels() == (80, 120, 53, 106)
 
 
+def test_presets_describe_their_bounds() -> None:
+    assert hsv.PRESETS["grass"].describe_bounds() == "H 28..86, S >= 50"
+    assert hsv.PRESETS["sunny"].describe_bounds() == "V >= 100"
+    assert hsv.HsvConfig(lower=(0, 0, 0), upper=(179, 255, 200)).describe_bounds() == "V <= 200"
+
+
 def test_options_and_fraction_output(tmp_path: Path) -> None:
     ds, truth = grass_pattern_dataset(tmp_path / "ds", num_traj=2, steps=20)
     res = hsv.run_hsv(ds, "g", hsv.preset("grass"), workers=1, progress=False)
