@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from datatools.dataset import Dataset
+from datatools.dataset import ColumnSet, Dataset
 from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelSetError, RewardSpecError
 from labelers.specs import RewardSpec, evaluate
@@ -28,11 +28,18 @@ VERSION = 1
 class RewardSet:
     """A reward set read back: its per-frame values and what a trainer or planner needs to know."""
 
-    name: str
+    column_set: ColumnSet
+    """The set's directory and meta.json."""
     values: NDArray[np.float32]
     """The reward r(s) of every frame, row-aligned with the frames."""
-    meta: dict[str, Any]
-    """The set's meta.json as written."""
+
+    @property
+    def name(self) -> str:
+        return self.column_set.path.name
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.column_set.meta
 
     @property
     def spec(self) -> RewardSpec | None:
@@ -62,17 +69,11 @@ class RewardSet:
 
 def load_reward(dataset: Dataset, name: str) -> RewardSet:
     """``rewards/<name>/``: its values and facts (refuses a set made from other frames)."""
-    meta = dataset.column_set_meta("rewards", name)
-    if meta.get("frames_fingerprint") != dataset.fingerprint:
-        raise LabelSetError(
-            "was made from other frames (fingerprint differs)",
-            path=dataset.column_set_dir("rewards", name),
-            field="frames_fingerprint",
-            hint="re-run `revind reward` with --force",
-        )
+    column_set = dataset.column_set("rewards", name)
+    column_set.require_fresh(dataset, hint="re-run `revind reward` with --force", error=LabelSetError)
     column = dataset.read_column_set("rewards", name, ["reward"]).column("reward")
     values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float32)
-    return RewardSet(name=name, values=values, meta=meta)
+    return RewardSet(column_set=column_set, values=values)
 
 
 def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, Any]]:
@@ -86,19 +87,13 @@ def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, An
                 field="expression",
                 hint="create it with `revind label ...`, or fix the name",
             )
-        meta = dataset.column_set_meta("labels", name)
-        if meta.get("frames_fingerprint") != dataset.fingerprint:
-            raise LabelSetError(
-                "was made from other frames (fingerprint differs)",
-                path=dataset.column_set_dir("labels", name),
-                field="frames_fingerprint",
-                hint=f"re-run the labeler of {name!r} with --force",
-            )
+        label_set = dataset.column_set("labels", name)
+        label_set.require_fresh(dataset, hint=f"re-run the labeler of {name!r} with --force", error=LabelSetError)
         out[name] = {
-            "key": meta.get("key"),
-            "labeler": meta.get("labeler"),
-            "created_at": meta.get("created_at"),
-            "frames_fingerprint": meta.get("frames_fingerprint"),
+            "key": label_set.key,
+            "labeler": label_set.labeler,
+            "created_at": label_set.created_at,
+            "frames_fingerprint": label_set.frames_fingerprint,
         }
     return out
 
@@ -126,7 +121,7 @@ def reward_shard(
     spec = RewardSpec.from_json(params["spec"])
     values = {}
     for name, source in params["labels"].items():
-        if ds.column_set_meta("labels", name).get("key") != source["key"]:
+        if ds.column_set("labels", name).key != source["key"]:
             raise LabelSetError("changed while the reward was computed", path=ds.column_set_dir("labels", name))
         column = ds.read_column_set("labels", name, ["value"], shard=shard).column("value")
         values[name] = slice_rows(pa.table({"value": column}), rows).column("value").to_numpy()

@@ -21,7 +21,7 @@ from labelers.classifier.config import ClassifierConfig
 from labelers.classifier.evaluation import binary_metrics, split_trajectories
 from labelers.classifier.network import (
     MODEL_DESCRIPTION,
-    decode_frames,
+    decode_frames_bgr,
     load_state,
     predict,
     state_bytes,
@@ -54,7 +54,7 @@ class _BatchClassifier:
 
     def __call__(self, batch: pa.Table) -> pa.Table:
         jpegs = batch.column("image").to_pylist()
-        prob = predict(self.model, decode_frames(jpegs, self.size, self.src_size))
+        prob = predict(self.model, decode_frames_bgr(jpegs, self.size, self.src_size))
         return _label_table(prob)
 
 
@@ -77,7 +77,7 @@ def classifier_shard(
         size = tuple(params["config"]["size"])
         model, _ = load_state((writer.staging / MODEL_FILE).read_bytes(), size)
         jpegs = read_shard_rows(ds, shard, ["image"], rows).column("image").to_pylist()
-        prob = predict(model, decode_frames(jpegs, size, ds.image_size))
+        prob = predict(model, decode_frames_bgr(jpegs, size, ds.image_size))
     return _label_table(prob)
 
 
@@ -103,7 +103,7 @@ def run_classifier(
             field="name",
             hint="give the classifier's label set another --name",
         )
-    train_meta = dataset.column_set_meta("labels", train_on)
+    train_meta = dataset.column_set("labels", train_on).meta
     target = dataset.read_column_set("labels", train_on, ["value"]).column("value").to_numpy()
     params = {
         "labeler": "classifier",
@@ -189,7 +189,7 @@ def _train_and_stage(
     held_set = set(held_ids)
     is_held = np.array([t in held_set for t in trajs], bool)
     t0 = time.perf_counter()
-    frames = decode_frames(dataset.read_images(labelled), config.size, dataset.image_size)
+    frames = decode_frames_bgr(dataset.read_images(labelled), config.size, dataset.image_size)
     decode_s = time.perf_counter() - t0
     tr = ~is_held
     if len(np.unique(y[tr] >= 0.5)) < 2:

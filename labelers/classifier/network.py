@@ -47,7 +47,7 @@ def build_model(size: tuple[int, int]) -> Any:
     return SmallCnn()
 
 
-def decode_frames(jpegs: list[bytes], size: tuple[int, int], src_size: tuple[int, int]) -> NDArray[np.uint8]:
+def decode_frames_bgr(jpegs: list[bytes], size: tuple[int, int], src_size: tuple[int, int]) -> NDArray[np.uint8]:
     """(N, H, W, 3) uint8 BGR working images."""
     w, h = size
     out = np.empty((len(jpegs), h, w, 3), np.uint8)

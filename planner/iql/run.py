@@ -40,7 +40,7 @@ from datatools.paper_rewards import DISTANCE
 from planner.geometry import steps_from_value
 from planner.iql.config import IQLConfig
 from planner.iql.errors import OutputExistsError, RunError
-from planner.iql.frames_cache import decode_frames, resize_bgr
+from planner.iql.frames_cache import decode_frames_rgb, resize_bgr
 from planner.iql.networks import IQLModel, build_model
 
 RUN_FORMAT = "revind-iql-run"
@@ -179,7 +179,7 @@ class TrainedRun:
     # -- frames
     def preprocess(self, jpegs: Sequence[bytes]) -> np.ndarray:
         """JPEG bytes -> uint8 RGB ``(N, h, w, 3)``, exactly as training decoded its frames."""
-        return decode_frames(list(jpegs), self.image_size)
+        return decode_frames_rgb(list(jpegs), self.image_size)
 
     def preprocess_bgr(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Decoded BGR images (any size, e.g. from the simulator) -> uint8 RGB ``(N, h, w, 3)``."""
