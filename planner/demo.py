@@ -27,10 +27,9 @@ import numpy as np
 
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE, LABELLED_REWARDS, PAPER_REWARDS
 from datatools.recon import convert_recon
 from datatools.synth.build import drive_files
-
-REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
 
 
 @dataclass(frozen=True)
@@ -121,10 +120,10 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
             files = drive_files(synth_dir, split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
-        for label in ("grass", "sunny"):
+        for label in LABELLED_REWARDS:
             _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
-        for name, spec in REWARD_SPECS.items():
-            _cli(["reward", str(path), "--name", name, "--spec", spec])
+        for name in LABELLED_REWARDS:
+            _cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
     _stage("labels and rewards done", started)
 
     run_dir = out / "run"
@@ -203,7 +202,6 @@ def _run_status(run_dir: Path) -> str | None:
 
 def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.episodes import connected_pairs, planned_route_truth
@@ -215,7 +213,7 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
     node_xy = true_node_positions(graph, synth) if synth is not None else None
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     pairs = connected_pairs(graph, rewards, settings.pairs, rng, settings.bins)
     return planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
 
@@ -223,7 +221,6 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
 def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     """Closed-loop episodes (``revind navigate``'s) on a few connected pairs, the same under every reward."""
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.cli import run_episodes
@@ -231,7 +228,7 @@ def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> l
 
     graph = load_graph(graph_dir)
     model = load_model_for(graph)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     rng = np.random.default_rng(settings.seed + 1)
     pairs = connected_pairs(graph, rewards, settings.closed_loop_pairs, rng, settings.closed_loop_bins)
     return run_episodes(Planner(graph, model), model, World.load(world_file), pairs, rewards, seed=settings.seed)
@@ -261,9 +258,7 @@ def _plan_endpoints(
 
 def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per reward, over the pairs every reward could plan: mean route length and true fractions."""
-    from planner.graph.model import DISTANCE_GRAPH
-
-    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE_GRAPH, r))
+    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE, r))
     by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
     for r in rows:
         if r.get("planned"):
@@ -281,12 +276,12 @@ def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "true_grass_fraction": float(np.mean([m["grass_fraction"] for m in mine])) if mine else None,
             "true_sunny_fraction": float(np.mean([m["sun_fraction"] for m in mine])) if mine else None,
         }
-        if mine and rw != DISTANCE_GRAPH:
+        if mine and rw != DISTANCE:
             entry["grass_gain_over_distance"] = float(
-                np.mean([p[rw]["grass_fraction"] - p[DISTANCE_GRAPH]["grass_fraction"] for p in common])
+                np.mean([p[rw]["grass_fraction"] - p[DISTANCE]["grass_fraction"] for p in common])
             )
             entry["sunny_gain_over_distance"] = float(
-                np.mean([p[rw]["sun_fraction"] - p[DISTANCE_GRAPH]["sun_fraction"] for p in common])
+                np.mean([p[rw]["sun_fraction"] - p[DISTANCE]["sun_fraction"] for p in common])
             )
         table["rewards"][rw] = entry
     return table

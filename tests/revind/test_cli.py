@@ -27,7 +27,7 @@ def _configs() -> dict[str, list[tuple[type, str, set[str]]]]:
     from datatools.gnm.export import ExportConfig
     from datatools.synth.cli import NESTED
     from datatools.synth.presets import SynthConfig
-    from labelers.classifier import ClassifierConfig
+    from labelers.classifier.config import ClassifierConfig
     from labelers.hsv import HsvConfig
     from planner.evaluation.harness import EvalSettings
     from planner.graph.build import GraphConfig
