@@ -318,23 +318,85 @@ def _rot_rect(center: np.ndarray, length: float, depth: float, angle: float) -> 
     return np.array([center + s * hl * u + t * hd * v for s, t in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
 
 
-def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
-    m = cfg.m_per_cell
-    n = int(round(cfg.size_m / m))
-    size = n * m
-    area_ha = size * size / 1e4
-    terrain = np.full((n, n), GRASS, np.uint8)
-    solid = np.zeros((n, n), np.float32)
-    canopy_bottom = np.zeros((n, n), np.float32)
-    canopy_top = np.zeros((n, n), np.float32)
-    solid_bgr = np.zeros((n, n, 3), np.uint8)
-    canopy_bgr = np.zeros((n, n, 3), np.uint8)
-    markings = np.zeros((n, n), np.uint8)
-    building = np.zeros((n, n), np.uint8)
+@dataclass
+class _Rasters:
+    """The layout's rasters while they are drawn (every step draws into them in place)."""
 
-    # Curvy roads: a perturbed grid, each road a sine-wobbled polyline across the whole map.
-    roads: list[tuple[np.ndarray, float]] = []
+    n: int
+    m: float
+    terrain: np.ndarray = field(init=False)
+    solid: np.ndarray = field(init=False)
+    canopy_bottom: np.ndarray = field(init=False)
+    canopy_top: np.ndarray = field(init=False)
+    solid_bgr: np.ndarray = field(init=False)
+    canopy_bgr: np.ndarray = field(init=False)
+    markings: np.ndarray = field(init=False)
+    building: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.n
+        self.terrain = np.full((n, n), GRASS, np.uint8)
+        self.solid = np.zeros((n, n), np.float32)
+        self.canopy_bottom = np.zeros((n, n), np.float32)
+        self.canopy_top = np.zeros((n, n), np.float32)
+        self.solid_bgr = np.zeros((n, n, 3), np.uint8)
+        self.canopy_bgr = np.zeros((n, n, 3), np.uint8)
+        self.markings = np.zeros((n, n), np.uint8)
+        self.building = np.zeros((n, n), np.uint8)
+
+    @property
+    def size(self) -> float:
+        return self.n * self.m
+
+
+Road = tuple[np.ndarray, float]
+"""A road's centre line (K, 2) in world metres and its width."""
+
+BUILDING_PALETTE = np.array(
+    [[205, 215, 222], [180, 190, 200], [95, 110, 160], [150, 150, 150], [200, 200, 190], [120, 130, 140]],
+    np.uint8,
+)  # BGR: cream, off-white, brick, grey, white-blue glass, dark grey
+TRUNK_BGR = [40, 60, 85]
+
+
+def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
+    """Every raster of a world, drawn in a fixed order from one seeded generator (same seed, same bytes)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
+    r = _Rasters(int(round(cfg.size_m / cfg.m_per_cell)), cfg.m_per_cell)
+    area_ha = r.size * r.size / 1e4
+    roads = _draw_roads(r, rng, cfg)
+    _draw_parking_lots(r, rng, roads, int(round(cfg.parking_per_ha * area_ha)))
+    _place_buildings(r, rng, roads, cfg, int(round(cfg.buildings_per_ha * area_ha)))
+    _draw_footpaths(r, rng, cfg, int(round(cfg.paths_per_ha * area_ha)))
+    trees = _tree_candidates(r, rng, roads, cfg, int(round(cfg.groves_per_ha * area_ha)))
+    placed_xy = _plant_trees(r, rng, cfg, trees)
+    grass_now = (r.terrain == GRASS) & (r.solid <= 0)
+    _place_shrubs(r, rng, placed_xy, grass_now, int(round(cfg.shrubs_per_ha * area_ha)))
+    _place_hedges(r, rng, grass_now, int(round(cfg.hedges_per_ha * area_ha)))
+    # Where crowns overlap a building the building wins (its roof is above).
+    roof = r.building.astype(bool)
+    r.canopy_top[roof] = 0
+    r.canopy_bottom[roof] = 0
+
+    sun_az = float(rng.uniform(-math.pi, math.pi))
+    sun_el = math.radians(float(rng.uniform(*cfg.sun_elevation_deg)))
+    return {
+        "terrain": r.terrain,
+        "solid_height": r.solid,
+        "canopy_bottom": r.canopy_bottom,
+        "canopy_top": r.canopy_top,
+        "markings": r.markings.astype(bool),
+        "solid_bgr": r.solid_bgr,
+        "canopy_bgr": r.canopy_bgr,
+        "sun_azimuth": sun_az,
+        "sun_elevation": sun_el,
+    }
+
+
+def _draw_roads(r: _Rasters, rng: np.random.Generator, cfg: WorldConfig) -> list[Road]:
+    """Curvy roads: a perturbed grid, each road a sine-wobbled polyline across the whole map."""
+    m, size = r.m, r.size
+    roads: list[Road] = []
     for axis in (0, 1):
         pos = rng.uniform(0.25, 0.75) * rng.uniform(*cfg.road_spacing_m)
         while pos < size:
@@ -344,42 +406,45 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
             pts = np.stack([off, t], axis=1) if axis == 0 else np.stack([t, off], axis=1)
             width = rng.uniform(*cfg.road_width_m)
             roads.append((pts, width))
-            cv2.polylines(terrain, [_px(pts, m)], False, PAVEMENT, thickness=max(1, int(width / m)))
+            cv2.polylines(r.terrain, [_px(pts, m)], False, PAVEMENT, thickness=max(1, int(width / m)))
             pos += rng.uniform(*cfg.road_spacing_m)
+    return roads
 
-    def road_sample() -> tuple[np.ndarray, np.ndarray, float]:
-        """A random point on a road centre line, its unit direction, and the road's width."""
-        pts, width = roads[rng.integers(len(roads))]
-        i = int(rng.integers(1, len(pts) - 1))
-        d = pts[i + 1] - pts[i - 1]
-        return pts[i], d / np.linalg.norm(d), width
 
-    # Parking lots of light concrete beside roads, with painted stall lines.
-    for _ in range(int(round(cfg.parking_per_ha * area_ha))):
-        p, d, w = road_sample()
+def _road_sample(roads: list[Road], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    """A random point on a road centre line, its unit direction, and the road's width."""
+    pts, width = roads[rng.integers(len(roads))]
+    i = int(rng.integers(1, len(pts) - 1))
+    d = pts[i + 1] - pts[i - 1]
+    return pts[i], d / np.linalg.norm(d), width
+
+
+def _draw_parking_lots(r: _Rasters, rng: np.random.Generator, roads: list[Road], count: int) -> None:
+    """Parking lots of light concrete beside roads, with painted stall lines."""
+    m = r.m
+    for _ in range(count):
+        p, d, w = _road_sample(roads, rng)
         side = rng.choice([-1.0, 1.0])
         normal = side * np.array([-d[1], d[0]])
         length, depth = rng.uniform(25, 60), rng.uniform(18, 40)
         centre = p + normal * (w / 2 + depth / 2 - 0.5)
         corners = _rot_rect(centre, length, depth, math.atan2(d[1], d[0]))
-        cv2.fillPoly(terrain, [_px(corners, m)], PARKING)
+        cv2.fillPoly(r.terrain, [_px(corners, m)], PARKING)
         for s in np.arange(-length / 2 + 2.0, length / 2 - 1.0, 2.7):
             a = centre + s * d + normal * (-depth / 2 + 1.0)
             b = centre + s * d + normal * (-depth / 2 + 5.5)
-            cv2.line(markings, tuple(_px(a, m)), tuple(_px(b, m)), 1, thickness=max(1, int(0.12 / m)))
+            cv2.line(r.markings, tuple(_px(a, m)), tuple(_px(b, m)), 1, thickness=max(1, int(0.12 / m)))
 
-    paved = terrain != GRASS
-    # Buildings set back from the roads, clear of pavement and of each other; plazas around them.
-    palette = np.array(
-        [[205, 215, 222], [180, 190, 200], [95, 110, 160], [150, 150, 150], [200, 200, 190], [120, 130, 140]],
-        np.uint8,
-    )  # BGR: cream, off-white, brick, grey, white-blue glass, dark grey
+
+def _place_buildings(r: _Rasters, rng: np.random.Generator, roads: list[Road], cfg: WorldConfig, target: int) -> None:
+    """Buildings set back from the roads, clear of pavement and of each other; plazas around them."""
+    m, n = r.m, r.n
+    paved = r.terrain != GRASS
     placed = 0
-    target = int(round(cfg.buildings_per_ha * area_ha))
     for _ in range(target * 8):
         if placed >= target:
             break
-        p, d, w = road_sample()
+        p, d, w = _road_sample(roads, rng)
         side = rng.choice([-1.0, 1.0])
         normal = side * np.array([-d[1], d[0]])
         length, depth = rng.uniform(14, 45), rng.uniform(12, 30)
@@ -388,37 +453,43 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         cand = np.zeros((n, n), np.uint8)
         pad = _rot_rect(centre, length + 8, depth + 8, math.atan2(d[1], d[0]))
         cv2.fillPoly(cand, [_px(pad, m)], 1)
-        if (cand.astype(bool) & (paved | building.astype(bool))).any():
+        if (cand.astype(bool) & (paved | r.building.astype(bool))).any():
             continue
         cand[:] = 0
         cv2.fillPoly(cand, [_px(corners, m)], 1)
         mask = cand.astype(bool)
-        building |= cand
-        solid[mask] = rng.uniform(*cfg.building_height_m)
-        solid_bgr[mask] = palette[rng.integers(len(palette))]
+        r.building |= cand
+        r.solid[mask] = rng.uniform(*cfg.building_height_m)
+        r.solid_bgr[mask] = BUILDING_PALETTE[rng.integers(len(BUILDING_PALETTE))]
         apron = _rot_rect(centre, length + rng.uniform(8, 18), depth + rng.uniform(8, 18), math.atan2(d[1], d[0]))
         ap = np.zeros((n, n), np.uint8)
         cv2.fillPoly(ap, [_px(apron, m)], 1)
-        terrain[ap.astype(bool) & (terrain == GRASS)] = PAVEMENT
+        r.terrain[ap.astype(bool) & (r.terrain == GRASS)] = PAVEMENT
         placed += 1
 
-    # Footpaths across the lawns (curved), not through buildings.
-    pathmask = np.zeros((n, n), np.uint8)
-    for _ in range(int(round(cfg.paths_per_ha * area_ha))):
+
+def _draw_footpaths(r: _Rasters, rng: np.random.Generator, cfg: WorldConfig, count: int) -> None:
+    """Footpaths across the lawns (curved), not through buildings."""
+    m, size = r.m, r.size
+    pathmask = np.zeros((r.n, r.n), np.uint8)
+    for _ in range(count):
         a = rng.uniform(0, size, 2)
         b = a + rng.uniform(50, 160) * np.array([math.cos(th := rng.uniform(0, 2 * math.pi)), math.sin(th)])
         ctrl = (a + b) / 2 + rng.normal(0, 25, 2)
         t = np.linspace(0, 1, 40)[:, None]
         curve = (1 - t) ** 2 * a + 2 * (1 - t) * t * ctrl + t**2 * b
         cv2.polylines(pathmask, [_px(curve, m)], False, 1, thickness=max(1, int(rng.uniform(*cfg.path_width_m) / m)))
-    terrain[(pathmask > 0) & (building == 0) & (terrain == GRASS)] = PAVEMENT
+    r.terrain[(pathmask > 0) & (r.building == 0) & (r.terrain == GRASS)] = PAVEMENT
 
-    # Trees: groves on the lawns plus rows along roads. A trunk (>= 0.64 m wide) is a solid
-    # obstacle up to the crown's bottom; the crown is canopy (shade, occludes the view).
-    grass = terrain == GRASS
-    clear = ndimage.distance_transform_edt(grass) * m  # metres to the nearest non-grass cell
+
+def _tree_candidates(
+    r: _Rasters, rng: np.random.Generator, roads: list[Road], cfg: WorldConfig, groves: int
+) -> list[tuple[np.ndarray, float]]:
+    """Where trees may stand, each with the clearance from pavement it needs: groves on the lawns plus
+    rows along roads (on one side or both)."""
+    size = r.size
     trees: list[tuple[np.ndarray, float]] = []
-    for _ in range(int(round(cfg.groves_per_ha * area_ha))):
+    for _ in range(groves):
         c = rng.uniform(0, size, 2)
         spread = rng.uniform(4, 14)
         for _ in range(int(rng.integers(*cfg.trees_per_grove))):
@@ -437,6 +508,17 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
                 d = (pts[i + 1] - pts[i]) / max(seg[i], 1e-9)
                 trees.append((pts[i] + side * np.array([-d[1], d[0]]) * (width / 2 + 2.5), 1.0))
                 s += rng.uniform(*cfg.street_tree_spacing_m)
+    return trees
+
+
+def _plant_trees(
+    r: _Rasters, rng: np.random.Generator, cfg: WorldConfig, trees: list[tuple[np.ndarray, float]]
+) -> list[np.ndarray]:
+    """Plant the candidates that are on the map, clear enough of pavement and >= 2.2 m from the last
+    planted; returns where they stand. A trunk (>= 0.64 m wide) is a solid obstacle up to the crown's
+    bottom; the crown is canopy (shade, occludes the view)."""
+    m, n = r.m, r.n
+    clear = ndimage.distance_transform_edt(r.terrain == GRASS) * m  # metres to the nearest non-grass cell
     placed_xy: list[np.ndarray] = []
     for xy, min_clear in trees:
         rc = (int(xy[1] / m), int(xy[0] / m))
@@ -450,23 +532,29 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         crown_r = rng.uniform(*cfg.crown_radius_m)
         bottom = rng.uniform(1.8, min(2.6, top - 1.5))
         ctr = tuple(_px(xy, m))
-        cv2.circle(canopy_top, ctr, int(round(crown_r / m)), float(top), thickness=-1)
-        cv2.circle(canopy_bottom, ctr, int(round(crown_r / m)), float(bottom), thickness=-1)
+        cv2.circle(r.canopy_top, ctr, int(round(crown_r / m)), float(top), thickness=-1)
+        cv2.circle(r.canopy_bottom, ctr, int(round(crown_r / m)), float(bottom), thickness=-1)
         green = np.array([rng.uniform(35, 70), rng.uniform(95, 140), rng.uniform(45, 80)])  # BGR
-        cv2.circle(canopy_bgr, ctr, int(round(crown_r / m)), green.tolist(), thickness=-1)
+        cv2.circle(r.canopy_bgr, ctr, int(round(crown_r / m)), green.tolist(), thickness=-1)
         # Trunk: a filled disc whose radius in cells keeps it >= 0.6 m wide on the raster.
         tr = max(1, int(round(trunk_r / m - 0.5)))
         if tr == 1:  # a radius-1 raster disc is a plus sign; a 3x3 square keeps it 0.75 m wide
             corners = ((ctr[0] - 1, ctr[1] - 1), (ctr[0] + 1, ctr[1] + 1))
-            cv2.rectangle(solid, *corners, float(bottom), thickness=-1)
-            cv2.rectangle(solid_bgr, *corners, [40, 60, 85], thickness=-1)
+            cv2.rectangle(r.solid, *corners, float(bottom), thickness=-1)
+            cv2.rectangle(r.solid_bgr, *corners, TRUNK_BGR, thickness=-1)
         else:
-            cv2.circle(solid, ctr, tr, float(bottom), thickness=-1)
-            cv2.circle(solid_bgr, ctr, tr, [40, 60, 85], thickness=-1)
-    # Shrubs (in and around groves and beside plazas) and hedges across lawns: low solid obstacles
-    # that a robot driving at random bumps into or has to go round.
-    grass_now = (terrain == GRASS) & (solid <= 0)
-    for _ in range(int(round(cfg.shrubs_per_ha * area_ha))):
+            cv2.circle(r.solid, ctr, tr, float(bottom), thickness=-1)
+            cv2.circle(r.solid_bgr, ctr, tr, TRUNK_BGR, thickness=-1)
+    return placed_xy
+
+
+def _place_shrubs(
+    r: _Rasters, rng: np.random.Generator, placed_xy: list[np.ndarray], grass_now: np.ndarray, count: int
+) -> None:
+    """Shrubs, low solid obstacles that a robot driving at random bumps into or has to go round: most in
+    and around the groves, the rest anywhere on free lawn."""
+    m, n, size = r.m, r.n, r.size
+    for _ in range(count):
         if placed_xy and rng.random() < 0.6:
             base = placed_xy[int(rng.integers(len(placed_xy)))]
             xy = base + rng.normal(0, 5.0, 2)
@@ -477,10 +565,15 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
             continue
         r_cells = max(2, int(round(rng.uniform(0.45, 1.4) / m)))
         ctr = tuple(_px(xy, m))
-        cv2.circle(solid, ctr, r_cells, float(rng.uniform(0.8, 1.8)), thickness=-1)
+        cv2.circle(r.solid, ctr, r_cells, float(rng.uniform(0.8, 1.8)), thickness=-1)
         tone = [rng.uniform(30, 55), rng.uniform(80, 120), rng.uniform(35, 60)]
-        cv2.circle(solid_bgr, ctr, r_cells, tone, thickness=-1)
-    for _ in range(int(round(cfg.hedges_per_ha * area_ha))):
+        cv2.circle(r.solid_bgr, ctr, r_cells, tone, thickness=-1)
+
+
+def _place_hedges(r: _Rasters, rng: np.random.Generator, grass_now: np.ndarray, count: int) -> None:
+    """Hedges across lawns: short thick lines, kept only where they lie wholly on free lawn."""
+    m, n, size = r.m, r.n, r.size
+    for _ in range(count):
         a = rng.uniform(0, size, 2)
         th = rng.uniform(0, 2 * math.pi)
         b = a + rng.uniform(4, 16) * np.array([math.cos(th), math.sin(th)])
@@ -489,26 +582,8 @@ def _generate_layout(seed: int, cfg: WorldConfig) -> dict:
         mask = cand.astype(bool)
         if not grass_now[mask].all():
             continue
-        solid[mask] = rng.uniform(1.0, 1.8)
-        solid_bgr[mask] = [rng.uniform(30, 50), rng.uniform(85, 115), rng.uniform(40, 60)]
-    # Where crowns overlap a building the building wins (its roof is above).
-    roof = building.astype(bool)
-    canopy_top[roof] = 0
-    canopy_bottom[roof] = 0
-
-    sun_az = float(rng.uniform(-math.pi, math.pi))
-    sun_el = math.radians(float(rng.uniform(*cfg.sun_elevation_deg)))
-    return {
-        "terrain": terrain,
-        "solid_height": solid,
-        "canopy_bottom": canopy_bottom,
-        "canopy_top": canopy_top,
-        "markings": markings.astype(bool),
-        "solid_bgr": solid_bgr,
-        "canopy_bgr": canopy_bgr,
-        "sun_azimuth": sun_az,
-        "sun_elevation": sun_el,
-    }
+        r.solid[mask] = rng.uniform(1.0, 1.8)
+        r.solid_bgr[mask] = [rng.uniform(30, 50), rng.uniform(85, 115), rng.uniform(40, 60)]
 
 
 def compute_sun_mask(world: World) -> np.ndarray:
