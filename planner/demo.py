@@ -28,7 +28,7 @@ import numpy as np
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
 from datatools.recon import convert_recon
-from datatools.synth.build import drive_files
+from datatools.synth.output import SynthOutput
 
 REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
 
@@ -114,9 +114,7 @@ def _recon_sample(out: Path) -> int:
 
 
 def _heldout_world(synth_dir: Path) -> Path:
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    world = next(w for w in manifest["worlds"] if w["split"] == "heldout")
-    return synth_dir / world["world_file"]
+    return SynthOutput.load(synth_dir).heldout_world()
 
 
 def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
@@ -124,14 +122,14 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     started = time.perf_counter()
     workers = [] if settings.workers is None else ["--workers", str(settings.workers)]
     synth_dir = out / "synth"
-    if not (synth_dir / "synth.json").is_file():
+    if not SynthOutput.is_output(synth_dir):
         _stage(f"synthesize the {settings.synth_preset} world", started)
         _cli(["synth", str(synth_dir), "--preset", settings.synth_preset, "--seed", str(settings.seed), *workers])
     datasets = {"train": (out / "train", "train", "exploration"), "target": (out / "target", "heldout", "traversal")}
     for key, (path, split, kind) in datasets.items():
         if not (path / "dataset.json").is_file():
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
-            files = drive_files(synth_dir, split, kind)
+            files = SynthOutput.load(synth_dir).drive_files(split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
         for label in ("grass", "sunny"):
             _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
@@ -185,7 +183,7 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
         labels=["grass", "sunny"],
         rewards=["grass", "sunny"],
         every=5,
-        ground_truth=synth_dir / "ground_truth.parquet",
+        ground_truth=SynthOutput.load(synth_dir).ground_truth,
         overwrite=True,
     )
     pairs = sorted({(r["start_node"], r["goal_node"]) for r in rows})[:6]

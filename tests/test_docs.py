@@ -31,13 +31,13 @@ def _format_table() -> dict[str, tuple[str, set[int]]]:
 
 def test_formats_doc_names_each_format_and_version_the_code_writes() -> None:
     from datatools import dataset
-    from datatools.synth import build
+    from datatools.synth import output
     from planner.graph import storage
     from planner.iql import run
 
     table = _format_table()
     assert table["dataset.json"] == (dataset.FORMAT_NAME, {dataset.FORMAT_VERSION})
-    assert table["synth.json"] == (build.SYNTH_FORMAT, {build.SYNTH_VERSION})
+    assert table["synth.json"] == (output.SYNTH_FORMAT, {output.SYNTH_VERSION})
     assert table["run.json"] == (run.RUN_FORMAT, set(run.READ_VERSIONS))
     assert table["graph.json"] == (storage.FORMAT_NAME, {storage.FORMAT_VERSION})
 

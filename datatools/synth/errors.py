@@ -13,4 +13,8 @@ class SynthWorldError(DatasetError):
     """A saved world or synth output directory is missing or malformed."""
 
 
-__all__ = ["OutputExistsError", "SynthInputError", "SynthWorldError"]
+class SynthFormatError(SynthWorldError):
+    """A synth manifest (synth.json) of another format or of a version this code does not read."""
+
+
+__all__ = ["OutputExistsError", "SynthFormatError", "SynthInputError", "SynthWorldError"]

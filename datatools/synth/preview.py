@@ -9,7 +9,6 @@ episodes in orange (a red dot where one ended in a collision), traversals in blu
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -17,6 +16,7 @@ import h5py
 import numpy as np
 import pyarrow.parquet as pq
 
+from datatools.synth.output import SynthOutput
 from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
 
 
@@ -44,33 +44,32 @@ def _to_px(xy: np.ndarray, px_per_m: float, height: int) -> np.ndarray:
 
 
 def write_previews(out_dir: Path, worlds: dict[str, World] | None = None, sheet_frames: int = 24) -> list[Path]:
-    out_dir = Path(out_dir)
-    manifest = json.loads((out_dir / "synth.json").read_text())
-    gt = pq.read_table(out_dir / "ground_truth.parquet").to_pydict()
-    pdir = out_dir / "preview"
+    output = SynthOutput.load(out_dir)
+    gt = pq.read_table(output.ground_truth).to_pydict()
+    pdir = output.preview_dir
     pdir.mkdir(exist_ok=True)
     written = []
     traj = np.asarray(gt["traj_id"], dtype=object)
     xs, ys = np.asarray(gt["x"]), np.asarray(gt["y"])
-    for w in manifest["worlds"]:
-        world = (worlds or {}).get(w["world_id"]) or World.load(out_dir / w["world_file"])
+    for w in output.worlds:
+        world = (worlds or {}).get(w.world_id) or World.load(output.world_path(w))
         img, ppm = overhead_image(world)
         thick = 2 if ppm > 1.5 else 1
-        for f in w["files"]:
-            sel = traj == f["traj_id"]
+        for f in w.files:
+            sel = traj == f.traj_id
             pts = _to_px(np.stack([xs[sel], ys[sel]], axis=1), ppm, img.shape[0])
-            colour = (0, 140, 255) if f["kind"] == "exploration" else (255, 60, 0)
+            colour = (0, 140, 255) if f.kind == "exploration" else (255, 60, 0)
             cv2.polylines(img, [pts], False, colour, thick, cv2.LINE_AA)
-            if f["kind"] == "traversal":
+            if f.kind == "traversal":
                 cv2.circle(img, tuple(int(v) for v in pts[0]), 4, (255, 255, 255), -1)
-            if f["collided"]:
+            if f.collided:
                 cv2.circle(img, tuple(int(v) for v in pts[-1]), 3, (0, 0, 255), -1)
-        cv2.putText(img, f"{w['world_id']} ({w['split']})", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 2)
-        path = pdir / f"map_{w['world_id']}.png"
+        cv2.putText(img, f"{w.world_id} ({w.split})", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 2)
+        path = pdir / f"map_{w.world_id}.png"
         cv2.imwrite(str(path), img)
         written.append(path)
 
-    files = [f for w in manifest["worlds"] for f in w["files"]]
+    files = [f for w in output.worlds for f in w.files]
     if files:
         rng = np.random.default_rng(0)
         pick = rng.choice(len(files), size=min(sheet_frames, len(files)), replace=len(files) < sheet_frames)
@@ -80,14 +79,14 @@ def write_previews(out_dir: Path, worlds: dict[str, World] | None = None, sheet_
         steps = np.asarray(gt["step"])
         for i in pick:
             f = files[int(i)]
-            with h5py.File(out_dir / "hdf5" / f["file"], "r") as h:
+            with h5py.File(output.hdf5_dir / f.file, "r") as h:
                 n = h["images/rgb_left"].shape[0]
                 step = int(rng.integers(n))
                 jpg = h["images/rgb_left"][step]
             im = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
             im = cv2.resize(im, (240, 180), interpolation=cv2.INTER_AREA)
-            row = np.flatnonzero((traj == f["traj_id"]) & (steps == step))
-            tag = f"{f['kind'][:4]} G{int(grass[row[0]])} S{int(sunny[row[0]])}" if len(row) else f["kind"]
+            row = np.flatnonzero((traj == f.traj_id) & (steps == step))
+            tag = f"{f.kind[:4]} G{int(grass[row[0]])} S{int(sunny[row[0]])}" if len(row) else f.kind
             h_, w_ = im.shape[:2]
             cv2.rectangle(im, (w_ // 3, 2 * h_ // 3), (2 * w_ // 3, h_ - 1), (255, 255, 255), 1)
             cv2.putText(im, tag, (5, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 2)

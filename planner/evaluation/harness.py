@@ -472,11 +472,11 @@ def evaluate(
 
 def _render_size(world_file: Path) -> tuple[int, int]:
     """The camera size of the drives recorded in that world (the synth manifest's), else 160x120."""
+    from datatools.synth.output import SynthOutput
+
     for parent in Path(world_file).resolve().parents:
-        manifest = parent / "synth.json"
-        if manifest.is_file():
-            w, h = json.loads(manifest.read_text()).get("image_size", (160, 120))
-            return int(w), int(h)
+        if SynthOutput.is_output(parent):
+            return SynthOutput.load(parent).image_size or (160, 120)
     return (160, 120)
 
 

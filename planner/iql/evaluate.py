@@ -26,7 +26,6 @@ its input (on the synthetic worlds about two thirds of detour pairs are like tha
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -153,10 +152,11 @@ class SynthWorlds:
     """The worlds of a ``revind synth`` output, each loaded once (with it the oracle graphs it caches)."""
 
     def __init__(self, synth_dir: Path) -> None:
-        manifest = json.loads((Path(synth_dir) / "synth.json").read_text())
-        self.files = {w["world_id"]: Path(synth_dir) / w["world_file"] for w in manifest["worlds"]}
-        hfov = manifest.get("camera", {}).get("hfov_deg")
-        self.hfov_deg: float | None = float(hfov) if hfov is not None else None
+        from datatools.synth.output import SynthOutput
+
+        output = SynthOutput.load(synth_dir)
+        self.files = output.world_paths()
+        self.hfov_deg: float | None = output.hfov_deg
         """The camera's horizontal field of view (None where synth.json does not record it)."""
         self._loaded: dict[str, Any] = {}
 

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from datatools.atomic import atomic_write_json  # noqa: E402
 from datatools.dataset import Dataset  # noqa: E402
 from datatools.recon import convert_recon  # noqa: E402
-from datatools.synth.build import drive_files  # noqa: E402
+from datatools.synth.output import SynthOutput  # noqa: E402
 from planner.cli import build_parser  # noqa: E402
 from planner.demo import REWARD_SPECS  # noqa: E402
 from planner.iql.evaluate import evaluate_values  # noqa: E402
@@ -60,7 +60,7 @@ def prepare(out: Path, synth_preset: str, started: float) -> None:
     for name, (split, kind) in DATASETS.items():
         path = out / name
         if not (path / "dataset.json").is_file():
-            files = drive_files(synth, split, kind)
+            files = SynthOutput.load(synth).drive_files(split, kind)
             log(f"convert {len(files)} {split} {kind} drives -> {name}", started)
             convert_recon(files, path, workers=2, progress=False, name=name)
     train = out / "train"

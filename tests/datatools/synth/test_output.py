@@ -14,8 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from datatools.errors import OutputExistsError, RevindError
-from datatools.synth.build import drive_files
 from datatools.synth.cli import add_synth_parser
+from datatools.synth.errors import SynthFormatError, SynthWorldError
+from datatools.synth.output import SynthOutput
 from datatools.synth.world import World
 
 REAL_SAMPLE = Path(__file__).resolve().parents[3] / "datatools" / "data" / "recon_sample"
@@ -143,8 +144,9 @@ def test_manifest_records_splits_and_sun(tiny_out: Path) -> None:
     origins = [tuple(w["gps_origin"]) for w in m["worlds"]]
     assert len(set(origins)) == len(origins)
     # drive_files reads the same manifest: every file once, under its split and kind, and on disk.
+    output = SynthOutput.load(tiny_out)
     by_key = {
-        (split, kind): drive_files(tiny_out, split, kind)
+        (split, kind): output.drive_files(split, kind)
         for split in ("train", "heldout")
         for kind in ("exploration", "traversal")
     }
@@ -264,3 +266,37 @@ def test_heldout_episodes_explore_the_heldout_world_beside_its_traversals(
     kinds = [f["kind"] for f in heldout["files"]]
     assert kinds.count("exploration") == 3 and kinds.count("traversal") == 1
     assert len({f["traj_id"] for w in manifest["worlds"] for f in w["files"]}) == 5
+
+
+def test_typed_manifest_reads_what_synth_writes_and_writes_it_back(tiny_out: Path) -> None:
+    raw = json.loads((tiny_out / "synth.json").read_text())
+    output = SynthOutput.load(tiny_out)
+    assert output.manifest.to_json() == raw
+    assert output.image_size == (160, 120) and output.hfov_deg == raw["camera"]["hfov_deg"]
+    heldout = next(w for w in raw["worlds"] if w["split"] == "heldout")
+    assert output.heldout_world() == tiny_out / heldout["world_file"]
+    assert output.world_paths()[heldout["world_id"]] == tiny_out / heldout["world_file"]
+    traj_world = output.world_files()
+    assert {f["traj_id"] for w in raw["worlds"] for f in w["files"]} == set(traj_world)
+    assert all(p.is_file() for p in traj_world.values())
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"version": 99}, "version"), ({"version": None}, "version"), ({"format": "revind-graph"}, "format")],
+)
+def test_a_manifest_of_another_format_or_version_is_refused_in_one_line(
+    tmp_path: Path, change: dict, field: str
+) -> None:
+    manifest = {"format": "revind-synth", "version": 1, "worlds": []} | change
+    (tmp_path / "synth.json").write_text(json.dumps(manifest))
+    with pytest.raises(SynthFormatError) as err:
+        SynthOutput.load(tmp_path)
+    assert str(tmp_path / "synth.json") in str(err.value) and f": {field}: " in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_a_folder_without_manifest_is_not_a_synth_output(tmp_path: Path) -> None:
+    assert not SynthOutput.is_output(tmp_path)
+    with pytest.raises(SynthWorldError, match="no synth.json"):
+        SynthOutput.load(tmp_path)

@@ -56,6 +56,8 @@ def synth_like(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, Path]
     (root / "synth" / "synth.json").write_text(
         json.dumps(
             {
+                "format": "revind-synth",
+                "version": 1,
                 "camera": {"hfov_deg": 90.0},
                 "worlds": [{"world_id": "w0", "split": "heldout", "world_file": "worlds/w0.npz"}],
             }
