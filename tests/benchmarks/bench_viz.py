@@ -28,12 +28,8 @@ import rerun as rr
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from datatools.viz import (  # noqa: E402
-    read_recording,
-    recording_file,
-    send_geo_positions,
-    send_scalars,
-)
+from datatools.viz import read_recording, recording_file  # noqa: E402
+from datatools.viz.streams import send_geo_positions, send_scalars  # noqa: E402
 
 SERIES = ("labels/grass_hsv", "labels/grass_manual", "rewards/grass", "collision")
 

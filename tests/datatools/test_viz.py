@@ -16,27 +16,25 @@ from datatools.dataset import Dataset, DatasetWriter
 from datatools.errors import DatasetError, InputError, OutputExistsError
 from datatools.recon import convert_recon, read_trajectory
 from datatools.viz import (
-    COLLISION_RADIUS_PX,
-    FRAME_TIMELINE,
-    MAP_PANEL_PX,
-    ROBOT_RADII_PX,
-    ROBOT_RGBA,
-    SOURCE_COLORS,
-    TIME_TIMELINE,
     EntityData,
-    colored_runs,
     entity_part,
     fit_map_zoom,
-    headroom_range,
     label_colors,
-    label_concept,
     log_dataset,
-    plan_concept_plots,
     read_blueprint_views,
     read_recording,
+)
+from datatools.viz.colors import ROBOT_RGBA, SOURCE_COLORS, colored_runs
+from datatools.viz.layout import (
+    MAP_PANEL_PX,
+    headroom_range,
+    label_concept,
+    plan_concept_plots,
     series_styles,
     truth_of_concept,
 )
+from datatools.viz.log import COLLISION_RADIUS_PX, ROBOT_RADII_PX
+from datatools.viz.streams import FRAME_TIMELINE, TIME_TIMELINE
 
 SCALARS = "Scalars:scalars"
 

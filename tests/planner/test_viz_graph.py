@@ -25,13 +25,7 @@ from datatools.geo import latlon_to_en
 from datatools.images import decode, encode_jpeg
 from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
-from datatools.viz import (
-    read_blueprint_views,
-    read_recording,
-    stop_viewer,
-    view_recording,
-    web_viewer_url,
-)
+from datatools.viz import read_blueprint_views, read_recording, stop_viewer, view_recording, web_viewer_url
 from planner.cli import main
 from planner.viz import (
     EDGE_COLORMAP_START,
