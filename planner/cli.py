@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo.add_commands(sub)
     graph_cli.add_commands(sub)
-    __import__("planner.viz", fromlist=["add_commands"]).add_commands(sub)
+    __import__("planner.viz.cli", fromlist=["add_commands"]).add_commands(sub)
     __import__("planner.iql.cli", fromlist=["add_commands"]).add_commands(sub)
     __import__("planner.evaluation.cli", fromlist=["add_commands"]).add_commands(sub)
     return parser

@@ -217,7 +217,7 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.episodes import connected_pairs, planned_route_truth
-    from planner.viz import graph_synth_source, true_node_positions
+    from planner.viz.provenance import graph_synth_source, true_node_positions
 
     graph = load_graph(graph_dir)
     planner = Planner(graph, load_model_for(graph))

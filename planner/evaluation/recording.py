@@ -17,7 +17,8 @@ import rerun.blueprint as rrb
 
 from datatools.viz import entity_part, recording_file
 from planner.evaluation.methods import METHODS, episodes_for
-from planner.viz import ROUTE_COLORS, overhead_map
+from planner.viz.overhead import overhead_map
+from planner.viz.routes import ROUTE_COLORS
 
 
 def chosen_pairs(pairs: Sequence[dict[str, Any]], per_bin: int) -> list[int]:

@@ -226,7 +226,7 @@ def _signed(value: float | None) -> str:
 
 def _node_truth(graph: Any) -> np.ndarray | None:
     """True world positions of the graph's node frames, where the graph's dataset came from ``revind synth``."""
-    from planner.viz import graph_synth_source, true_node_positions
+    from planner.viz.provenance import graph_synth_source, true_node_positions
 
     synth = graph_synth_source(graph)
     return true_node_positions(graph, synth) if synth is not None else None
@@ -237,7 +237,7 @@ def _hops(graph: Any, model: Any, world: Any, count: int, size: tuple[int, int],
 
     from datatools.synth.robot import SensorConfig
     from planner.navigation.hops import drive_hop, hop_summary, sample_hops
-    from planner.viz import graph_synth_source
+    from planner.viz.provenance import graph_synth_source
 
     synth = graph_synth_source(graph)
     if synth is None or not synth.ground_truth.is_file():
@@ -271,7 +271,7 @@ def _plans_only(
     planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str], out: Path, as_json: bool
 ) -> int:
     from datatools.atomic import atomic_write_bytes
-    from planner.viz import graph_synth_source, true_node_positions
+    from planner.viz.provenance import graph_synth_source, true_node_positions
 
     synth = graph_synth_source(planner.graph)
     node_xy = true_node_positions(planner.graph, synth) if synth is not None else None

@@ -39,7 +39,7 @@ from planner.navigation.episodes import (
     connected_pairs,  # noqa: E402
     planned_route_truth,  # noqa: E402
 )
-from planner.viz import graph_synth_source, true_node_positions  # noqa: E402
+from planner.viz.provenance import graph_synth_source, true_node_positions  # noqa: E402
 from tests.planner.graph.test_known_answer import OracleCosts  # noqa: E402
 
 REWARDS = ["distance", "grass", "sunny"]

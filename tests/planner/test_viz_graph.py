@@ -27,15 +27,10 @@ from datatools.recon import convert_recon
 from datatools.synth.world import GRASS, PAVEMENT, World
 from datatools.viz import read_blueprint_views, read_recording, stop_viewer, view_recording, web_viewer_url
 from planner.cli import main
-from planner.viz import (
-    EDGE_COLORMAP_START,
-    GRAPH_VIEW_SCALE,
-    MAP_PANEL_PX,
-    NODE_RADIUS_PX,
-    ROUTE_COLORS,
-    edge_colors,
-    log_graphs,
-)
+from planner.viz import log_graphs
+from planner.viz.layout import MAP_PANEL_PX
+from planner.viz.log import EDGE_COLORMAP_START, GRAPH_VIEW_SCALE, NODE_RADIUS_PX, edge_colors
+from planner.viz.routes import ROUTE_COLORS
 
 SIZE_M = 40.0
 CELL_M = 0.25
