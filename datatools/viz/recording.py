@@ -31,7 +31,7 @@ from datatools.viz.log import (
 )
 from datatools.viz.provenance import GROUND_TRUTH_POSE, ground_truth_path, read_ground_truth
 from datatools.viz.streams import recording_file
-from datatools.viz.view import column_set_values, select_frames
+from datatools.viz.view import column_set_values, dataset_view
 
 
 @dataclass
@@ -88,7 +88,7 @@ def log_dataset(
             path=ds.path,
             field="--color-by",
         )
-    view = select_frames(ds, traj)
+    view = dataset_view(ds, traj)
     truth_path = ground_truth_path(ds, ground_truth)
     truth = read_ground_truth(truth_path, view, keep_pose=True) if truth_path is not None else {}
     plots = plan_concept_plots(label_names, [c for c in truth if c not in GROUND_TRUTH_POSE])

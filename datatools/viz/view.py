@@ -46,7 +46,7 @@ class DatasetView:
         return self.columns["timestamp"]
 
 
-def select_frames(dataset: Dataset, traj: Sequence[str] | None = None) -> DatasetView:
+def dataset_view(dataset: Dataset, traj: Sequence[str] | None = None) -> DatasetView:
     """Scalar columns of every frame, or only of trajectories ``traj`` (no images read)."""
     table = dataset.read_columns(list(FRAME_COLUMNS))
     cols = {name: table.column(name).to_numpy(zero_copy_only=False) for name in FRAME_COLUMNS}
