@@ -1,4 +1,4 @@
-"""Rerun recordings of graphs and routes, and the ``revind viz`` command group (:mod:`planner.viz.cli`).
+"""Rerun recordings of graphs and routes, and what ``revind viz`` runs (:mod:`planner.viz.commands`).
 
 A graph recording holds, per graph directory ``<g>`` and reward ``<r>`` (all static: a graph has no time)::
 

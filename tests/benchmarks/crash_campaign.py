@@ -72,7 +72,7 @@ def _fork(target: Callable[[], Any], out: Path) -> int:
 
 def run_cli(argv: list[str], work: Path, kill_after: float | None = None) -> tuple[int | None, float]:
     """(exit code, or None when killed; seconds) of ``revind ARGV`` in a forked child."""
-    from planner.cli import main
+    from revind.cli import main
 
     t0 = time.monotonic()
     pid = _fork(lambda: int(main(argv) or 0), work / "cli.out")
@@ -134,7 +134,7 @@ def set_result(path: Path, kind: str, name: str) -> Any:
     from datatools.dataset import Dataset
 
     ds = Dataset(path)
-    meta = ds.column_set_meta(kind, name)
+    meta = ds.column_set(kind, name).meta
     root = ds.column_set_dir(kind, name)
     # classifier.pt holds the training's timings beside the weights: its tensors are compared instead
     files = tree_digest(root, skip=("meta.json", "classifier.pt"))

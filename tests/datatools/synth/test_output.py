@@ -14,7 +14,6 @@ import pyarrow.parquet as pq
 import pytest
 
 from datatools.errors import OutputExistsError, RevindError
-from datatools.synth.cli import add_synth_parser
 from datatools.synth.errors import SynthFormatError, SynthWorldError
 from datatools.synth.output import SynthOutput
 from datatools.synth.world import World
@@ -211,9 +210,9 @@ def test_preview_pictures(tiny_out: Path) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="revind")
-    add_synth_parser(parser.add_subparsers(dest="command"))
-    return parser
+    from revind.cli import build_parser
+
+    return build_parser()
 
 
 def test_cli_errors_are_one_line_revind_errors(tiny_out: Path, tmp_path: Path) -> None:
