@@ -45,7 +45,7 @@ def _configure_label(parser: argparse.ArgumentParser) -> None:
         "hsv",
         help="HSV colour thresholds on the bottom-middle ninth of the 64x48 view (ReViND's grass/sunny)",
         description="Label each frame 1 when more than FRACTION of the region's pixels are within the HSV "
-        "bounds (OpenCV HSV: H 0..179, S and V 0..255). Presets: grass = H 28..86, S >= 50; sunny = V >= 100.",
+        "bounds (OpenCV HSV: H 0..179, S and V 0..255).",
         configure=_configure_hsv,
     )
     labelers.add_command(
@@ -97,10 +97,12 @@ def _common(p: argparse.ArgumentParser, *, workers_default: str = "all cores") -
 
 def _configure_hsv(p: argparse.ArgumentParser) -> None:
     from datatools.images import INTERPOLATIONS
-    from labelers.hsv import DECODE_MODES, OUTPUTS, HsvConfig
+    from labelers.hsv import DECODE_MODES, OUTPUTS, PRESETS, HsvConfig
 
+    presets = "; ".join(f"{name} = {config.describe_bounds()}" for name, config in PRESETS.items())
+    p.description = f"{p.description} Presets: {presets}."
     _common(p)
-    p.add_argument("--preset", choices=["grass", "sunny"], default=None, help="start from a ReViND preset")
+    p.add_argument("--preset", choices=list(PRESETS), default=None, help="start from a ReViND preset")
     add_config_flags(
         p,
         HsvConfig,
@@ -152,7 +154,7 @@ def _manual(args: argparse.Namespace) -> int:
 
 
 def _configure_classifier(p: argparse.ArgumentParser) -> None:
-    from labelers.classifier import ClassifierConfig
+    from labelers.classifier.config import ClassifierConfig
 
     _common(p)
     source = p.add_mutually_exclusive_group(required=True)
@@ -169,7 +171,9 @@ def _configure_classifier(p: argparse.ArgumentParser) -> None:
 
 
 def _classifier(args: argparse.Namespace) -> int:
-    from labelers.classifier import ClassifierConfig, run_classifier, run_classifier_from
+    from labelers.classifier.config import ClassifierConfig
+    from labelers.classifier.labeler import run_classifier
+    from labelers.classifier.stored import run_classifier_from
 
     if args.weights_from:
         ds = _dataset(args)
@@ -218,11 +222,11 @@ def _configure_export_tasks(p: argparse.ArgumentParser) -> None:
 
 
 def _export_tasks(args: argparse.Namespace) -> int:
-    from labelers.frames import FrameIndex, select_frames
+    from labelers.frames import FrameIndex, selected_rows
     from labelers.label_studio import export_tasks
 
     ds = _dataset(args)
-    rows = select_frames(FrameIndex.of(ds), args.frames)
+    rows = selected_rows(FrameIndex.of(ds), args.frames)
     predictions = None
     if args.predictions:
         p = ds.read_column_set("labels", args.predictions, ["value"]).column("value").to_numpy()

@@ -27,10 +27,9 @@ import numpy as np
 
 from datatools.cli import bundled_recon_sample, format_info
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE, LABELLED_REWARDS, PAPER_REWARDS
 from datatools.recon import convert_recon
-from datatools.synth.build import drive_files
-
-REWARD_SPECS = {"grass": "-1 + 0.75*grass", "sunny": "-1 + 0.75*sunny"}
+from datatools.synth.output import SynthOutput
 
 
 @dataclass(frozen=True)
@@ -102,9 +101,7 @@ def _recon_sample(out: Path) -> int:
 
 
 def _heldout_world(synth_dir: Path) -> Path:
-    manifest = json.loads((synth_dir / "synth.json").read_text())
-    world = next(w for w in manifest["worlds"] if w["split"] == "heldout")
-    return synth_dir / world["world_file"]
+    return SynthOutput.load(synth_dir).heldout_world()
 
 
 def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
@@ -112,19 +109,19 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     started = time.perf_counter()
     workers = [] if settings.workers is None else ["--workers", str(settings.workers)]
     synth_dir = out / "synth"
-    if not (synth_dir / "synth.json").is_file():
+    if not SynthOutput.is_output(synth_dir):
         _stage(f"synthesize the {settings.synth_preset} world", started)
         _cli(["synth", str(synth_dir), "--preset", settings.synth_preset, "--seed", str(settings.seed), *workers])
     datasets = {"train": (out / "train", "train", "exploration"), "target": (out / "target", "heldout", "traversal")}
     for key, (path, split, kind) in datasets.items():
         if not (path / "dataset.json").is_file():
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
-            files = drive_files(synth_dir, split, kind)
+            files = SynthOutput.load(synth_dir).drive_files(split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
-        for label in ("grass", "sunny"):
+        for label in LABELLED_REWARDS:
             _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
-        for name, spec in REWARD_SPECS.items():
-            _cli(["reward", str(path), "--name", name, "--spec", spec])
+        for name in LABELLED_REWARDS:
+            _cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
     _stage("labels and rewards done", started)
 
     run_dir = out / "run"
@@ -173,7 +170,7 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
         labels=["grass", "sunny"],
         rewards=["grass", "sunny"],
         every=5,
-        ground_truth=synth_dir / "ground_truth.parquet",
+        ground_truth=SynthOutput.load(synth_dir).ground_truth,
         overwrite=True,
     )
     pairs = sorted({(r["start_node"], r["goal_node"]) for r in rows})[:6]
@@ -203,11 +200,10 @@ def _run_status(run_dir: Path) -> str | None:
 
 def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.episodes import connected_pairs, planned_route_truth
-    from planner.viz import graph_synth_source, true_node_positions
+    from planner.viz.provenance import graph_synth_source, true_node_positions
 
     graph = load_graph(graph_dir)
     planner = Planner(graph, load_model_for(graph))
@@ -215,7 +211,7 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
     node_xy = true_node_positions(graph, synth) if synth is not None else None
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     pairs = connected_pairs(graph, rewards, settings.pairs, rng, settings.bins)
     return planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
 
@@ -223,7 +219,6 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
 def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     """Closed-loop episodes (``revind navigate``'s) on a few connected pairs, the same under every reward."""
     from datatools.synth.world import World
-    from planner.graph.model import DISTANCE_GRAPH
     from planner.graph.search import Planner, load_model_for
     from planner.graph.storage import load_graph
     from planner.navigation.cli import run_episodes
@@ -231,7 +226,7 @@ def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> l
 
     graph = load_graph(graph_dir)
     model = load_model_for(graph)
-    rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
+    rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     rng = np.random.default_rng(settings.seed + 1)
     pairs = connected_pairs(graph, rewards, settings.closed_loop_pairs, rng, settings.closed_loop_bins)
     return run_episodes(Planner(graph, model), model, World.load(world_file), pairs, rewards, seed=settings.seed)
@@ -261,9 +256,7 @@ def _plan_endpoints(
 
 def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per reward, over the pairs every reward could plan: mean route length and true fractions."""
-    from planner.graph.model import DISTANCE_GRAPH
-
-    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE_GRAPH, r))
+    rewards = sorted({r["reward"] for r in rows}, key=lambda r: (r != DISTANCE, r))
     by_pair: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
     for r in rows:
         if r.get("planned"):
@@ -281,12 +274,12 @@ def route_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "true_grass_fraction": float(np.mean([m["grass_fraction"] for m in mine])) if mine else None,
             "true_sunny_fraction": float(np.mean([m["sun_fraction"] for m in mine])) if mine else None,
         }
-        if mine and rw != DISTANCE_GRAPH:
+        if mine and rw != DISTANCE:
             entry["grass_gain_over_distance"] = float(
-                np.mean([p[rw]["grass_fraction"] - p[DISTANCE_GRAPH]["grass_fraction"] for p in common])
+                np.mean([p[rw]["grass_fraction"] - p[DISTANCE]["grass_fraction"] for p in common])
             )
             entry["sunny_gain_over_distance"] = float(
-                np.mean([p[rw]["sun_fraction"] - p[DISTANCE_GRAPH]["sun_fraction"] for p in common])
+                np.mean([p[rw]["sun_fraction"] - p[DISTANCE]["sun_fraction"] for p in common])
             )
         table["rewards"][rw] = entry
     return table

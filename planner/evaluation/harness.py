@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 
 from datatools.atomic import atomic_write_bytes, atomic_write_json
+from datatools.paper_rewards import DISTANCE, PAPER_REWARDS
 from planner.evaluation.errors import EvaluationError
 from planner.evaluation.log import EpisodeLog, episode_key
 from planner.evaluation.methods import METHODS, episodes_for
 from planner.evaluation.tables import BINS, report
-from planner.graph.model import DISTANCE_GRAPH
 
 NOMINAL_STEP_M = 0.28
 TRAIL_POINTS = 400
@@ -49,7 +49,7 @@ class EvalSettings:
     """Start/goal pairs per distance bin and site; every method and reward drives all of them."""
     bins: tuple[tuple[str, float, float], ...] = BINS
     methods: tuple[str, ...] = tuple(METHODS)
-    rewards: tuple[str, ...] = (DISTANCE_GRAPH, "grass", "sunny")
+    rewards: tuple[str, ...] = (DISTANCE, "grass", "sunny")
     seed: int = 0  # seeds the pairs and the drives
     step_factor: float = 3.0
     """Step limit = step_factor x the true shortest path / 0.28 m + 60 steps."""
@@ -191,12 +191,12 @@ def ensure_baselines(
 def sample_site_pairs(graph: Any, world: Any, settings: EvalSettings, site: int) -> list[dict[str, Any]]:
     """``pairs_per_bin`` start/goal node pairs per bin, each connected in every reward's graph, with the
     start pose on free ground and the true straight-line and shortest (oracle) distances."""
-    from datatools.synth.oracle import DISTANCE_REWARD, GRASS_REWARD, SUNNY_REWARD, optimal_paths
+    from datatools.synth.oracle import optimal_paths
     from planner.navigation.episodes import connected_pairs
     from planner.navigation.synth_env import free_start
 
     rng = np.random.default_rng((settings.seed, site))
-    rewards = [r for r in graph.rewards if r in set(settings.rewards) | {DISTANCE_GRAPH}]
+    rewards = [r for r in graph.rewards if r in set(settings.rewards) | {DISTANCE}]
     pairs: list[dict[str, Any]] = []
     for name, lo, hi in settings.bins:
         for a, b in connected_pairs(graph, rewards, settings.pairs_per_bin, rng, ((lo, hi),)):
@@ -213,8 +213,8 @@ def sample_site_pairs(graph: Any, world: Any, settings: EvalSettings, site: int)
                 "goal_xy": [float(v) for v in goal_xy],
                 "straight_line_m": float(np.hypot(*(goal_xy - start[:2]))),
             }
-            for key, terrain in (("distance", DISTANCE_REWARD), ("grass", GRASS_REWARD), ("sunny", SUNNY_REWARD)):
-                best = optimal_paths(world, start[:2], goal_xy[None, :], terrain)[0]
+            for key, paper in PAPER_REWARDS.items():
+                best = optimal_paths(world, start[:2], goal_xy[None, :], paper.terrain)[0]
                 row[f"oracle_{key}"] = (
                     None if best is None else {"length_m": best[4], "grass": best[2], "sunny": best[3]}
                 )
@@ -472,11 +472,11 @@ def evaluate(
 
 def _render_size(world_file: Path) -> tuple[int, int]:
     """The camera size of the drives recorded in that world (the synth manifest's), else 160x120."""
+    from datatools.synth.output import SynthOutput
+
     for parent in Path(world_file).resolve().parents:
-        manifest = parent / "synth.json"
-        if manifest.is_file():
-            w, h = json.loads(manifest.read_text()).get("image_size", (160, 120))
-            return int(w), int(h)
+        if SynthOutput.is_output(parent):
+            return SynthOutput.load(parent).image_size or (160, 120)
     return (160, 120)
 
 

@@ -17,7 +17,9 @@ from tqdm import tqdm
 
 from datatools.atomic import atomic_npy
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
 from datatools.threads import keeps_torch_threads
+from labelers.rewards import load_reward
 from planner.iql.batches import Batches, FeatureBatches, ImageBatches
 from planner.iql.config import IQLConfig
 from planner.iql.errors import TrainingInputError
@@ -26,7 +28,7 @@ from planner.iql.learner import IQLLearner
 from planner.iql.loop import train_in
 from planner.iql.networks import build_model
 from planner.iql.run import IQL_METHOD, EncoderLink, RunDir, RunMeta, load_run
-from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, TrajectoryData, random_crop
+from planner.iql.sampler import GoalSampler, TrajectoryData, random_crop
 from planner.iql.trained import TrainedRun
 
 
@@ -38,15 +40,14 @@ def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.n
         raise TrainingInputError(f"reward names repeat: {list(names)}", field="reward")
     rewards, specs = {}, {}
     for name in names:
-        if name == DISTANCE_HEAD:
+        if name == DISTANCE:
             raise TrainingInputError(
-                f"{DISTANCE_HEAD!r} is the built-in head (reward -1 per step) of every run",
+                f"{DISTANCE!r} is the built-in head (reward -1 per step) of every run",
                 field="reward",
                 hint="name the reward set otherwise",
             )
-        meta = dataset.column_set("rewards", name).meta
-        values = dataset.read_column_set("rewards", name, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
-        values = np.asarray(values, dtype=np.float32)
+        reward = load_reward(dataset, name)
+        values, meta = reward.values, reward.meta
         if not np.all(np.isfinite(values)) or not np.all(values < 0):
             raise TrainingInputError(
                 "rewards must be finite and strictly negative",
