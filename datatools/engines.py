@@ -1,5 +1,9 @@
 """Which engine runs a bulk job: the local process pool (default) or a Ray cluster (``--engine ray``).
 
+Every process pool of the toolkit runs through :func:`pool_completed` / :func:`run_calls`: module-level
+functions over a list of calls, the first error raised at once (the rest cancelled), and progress
+reported from the workers with :func:`report_progress`.
+
 Ray is an optional extra (``pip install 'revind[ray]'``); nothing here imports it until a job asks for
 it. With ``--ray-address`` the job joins a running cluster (``ray start --head`` ...); without it, a
 private Ray is started on this machine for the job and stopped after it. Every node must see the
@@ -9,9 +13,12 @@ dataset at the same path (a shared filesystem) and have the same version of revi
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import contextlib
 import importlib
 import logging
+import multiprocessing as mp
+import os
 import re
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -24,6 +31,7 @@ ENGINES = ("local", "ray")
 RAY_INSTALL_HINT = "install it with: python -m pip install 'revind[ray]'"
 TASK_RETRIES = 3
 """Times Ray re-runs a task whose worker process died (a crash, the OOM killer, a lost node)."""
+START_METHODS = ("fork", "spawn", "forkserver")
 
 
 @dataclass(frozen=True)
@@ -190,4 +198,118 @@ def ray_map(
                 with contextlib.suppress(Exception):
                     ray.cancel(ref, force=True)
             raise
+    return results
+
+
+# ------------------------------------------------------------------------------ local process pools
+
+
+def default_workers() -> int:
+    """The cores this process may run on."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+_progress_sink: Callable[[int], None] | None = None
+
+
+def report_progress(units: int = 1) -> None:
+    """Tell the driver that ``units`` of work are done (a no-op where nobody listens, e.g. on Ray)."""
+    if _progress_sink is not None:
+        _progress_sink(units)
+
+
+@contextlib.contextmanager
+def progress_to(callback: Callable[[int], None] | None) -> Iterator[None]:
+    """Within the block, :func:`report_progress` in this process calls ``callback`` (inline runs)."""
+    global _progress_sink
+    previous, _progress_sink = _progress_sink, callback
+    try:
+        yield
+    finally:
+        _progress_sink = previous
+
+
+def _start_worker(queue: Any, initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> None:
+    global _progress_sink
+    _progress_sink = None if queue is None else queue.put
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def _drain(queue: Any, on_progress: Callable[[int], None] | None) -> None:
+    while queue is not None and on_progress is not None and not queue.empty():
+        on_progress(queue.get())
+
+
+def pool_completed(
+    fn: Callable[..., Any],
+    calls: Sequence[tuple[Any, ...]],
+    workers: int,
+    *,
+    start_method: str = "fork",
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+    on_progress: Callable[[int], None] | None = None,
+) -> Iterator[tuple[int, Any]]:
+    """``(i, fn(*calls[i]))`` as each call finishes in a pool of ``workers`` processes.
+
+    ``fn`` and ``initializer`` must be module-level (picklable). The first error is raised as soon as its
+    call finishes and the calls not started are cancelled. Units a worker passes to
+    :func:`report_progress` reach ``on_progress`` in this process. ``fork`` starts in milliseconds
+    (numpy, OpenCV and Arrow are fork-safe); use ``spawn`` for work that uses torch, whose thread pools
+    do not survive a fork.
+    """
+    if start_method not in START_METHODS:
+        raise ValueError(f"start_method must be one of {START_METHODS}")
+    ctx = mp.get_context(start_method)
+    queue = ctx.Queue() if on_progress is not None else None
+    with cf.ProcessPoolExecutor(
+        max_workers=max(1, min(workers, len(calls))),
+        mp_context=ctx,
+        initializer=_start_worker,
+        initargs=(queue, initializer, initargs),
+    ) as pool:
+        futures = {pool.submit(fn, *call): i for i, call in enumerate(calls)}
+        try:
+            pending = set(futures)
+            while pending:
+                done, pending = cf.wait(pending, timeout=0.2 if queue else None, return_when=cf.FIRST_COMPLETED)
+                _drain(queue, on_progress)
+                for fut in done:
+                    yield futures[fut], fut.result()
+            _drain(queue, on_progress)
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+
+def run_calls(
+    fn: Callable[..., Any],
+    calls: Sequence[tuple[Any, ...]],
+    workers: int,
+    *,
+    start_method: str = "fork",
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+    on_progress: Callable[[int], None] | None = None,
+) -> list[Any]:
+    """``fn(*call)`` for each call, results in call order: inline when ``workers`` is 1 or there is one call
+    (``initializer`` then runs in this process), else in a pool (:func:`pool_completed`)."""
+    if workers <= 1 or len(calls) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
+        with progress_to(on_progress):
+            return [fn(*call) for call in calls]
+    results: list[Any] = [None] * len(calls)
+    for i, result in pool_completed(
+        fn,
+        calls,
+        workers,
+        start_method=start_method,
+        initializer=initializer,
+        initargs=initargs,
+        on_progress=on_progress,
+    ):
+        results[i] = result
     return results

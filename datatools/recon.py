@@ -13,10 +13,7 @@ than with entries 0..T-1 or 2..T+1 (tests/datatools/test_recon.py).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
-import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,12 +21,12 @@ from typing import Any
 import h5py
 import numpy as np
 import pyarrow as pa
-from tqdm import tqdm
 
-from datatools import images
-from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter, image_digests
-from datatools.engines import LOCAL, EngineConfig, ray_map
-from datatools.errors import InputError, OutputExistsError, RevindError
+from datatools import conversion, images
+from datatools.conversion import Sink, SourceLayout, check_output, find_sources, fixed_list_array
+from datatools.dataset import image_digests
+from datatools.engines import LOCAL, EngineConfig
+from datatools.errors import InputError, RevindError
 from datatools.world_frame import FusionConfig, trajectory_world_frame, world_columns
 
 REQUIRED_KEYS = (
@@ -52,33 +49,22 @@ class ReconOptions:
     world_frame: FusionConfig = FusionConfig()
 
 
-def find_sources(sources: Iterable[str | Path]) -> list[Path]:
-    """The .hdf5 files named or found (recursively) under the named folders, sorted by trajectory id."""
-    files: list[Path] = []
-    for src in sources:
-        p = Path(src)
-        if p.suffix.lower() in BAG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file()):
-            raise InputError(
-                "is a ROS bag, not a RECON HDF5 file", path=p, hint=f"convert it with `revind convert bag {p}`"
-            )
-        if p.is_dir():
-            files += sorted(q for q in p.rglob("*") if q.suffix.lower() in (".hdf5", ".h5") and q.is_file())
-        elif p.is_file():
-            files.append(p)
-        else:
-            raise InputError("no such file or folder", path=p, hint="pass .hdf5 files or folders of them")
-    if not files:
-        raise InputError("no .hdf5 files found", path=", ".join(map(str, sources)))
-    by_id: dict[str, Path] = {}
-    for f in files:
-        if f.stem in by_id and by_id[f.stem].resolve() != f.resolve():
-            raise InputError(
-                f"two sources share the trajectory id {f.stem!r} (also {by_id[f.stem]})",
-                path=f,
-                hint="convert them into separate datasets",
-            )
-        by_id[f.stem] = f
-    return [by_id[k] for k in sorted(by_id)]
+def _refuse_bag(path: Path) -> InputError | None:
+    if path.suffix.lower() in BAG_SUFFIXES or (path.is_dir() and (path / "metadata.yaml").is_file()):
+        return InputError(
+            "is a ROS bag, not a RECON HDF5 file", path=path, hint=f"convert it with `revind convert bag {path}`"
+        )
+    return None
+
+
+LAYOUT = SourceLayout(
+    error=InputError,
+    is_file=lambda p: p.suffix.lower() in (".hdf5", ".h5"),
+    refuse=_refuse_bag,
+    missing_hint="pass .hdf5 files or folders of them",
+    none_found="no .hdf5 files found",
+)
+"""RECON sources: .hdf5/.h5 files, named or found under folders; one file is one trajectory (its stem)."""
 
 
 def step_times(aligning_times: np.ndarray, num_steps: int, path: Path) -> np.ndarray:
@@ -131,11 +117,6 @@ def _optional(
         return np.asarray(ds[()])
     shape = (length,) if width is None else (length, width)
     return np.full(shape, fill)
-
-
-def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
-    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
 
 
 def read_trajectory(
@@ -229,68 +210,13 @@ def read_trajectory(
         **{f"collision_{k}": pa.array(v) for k, v in collisions.items()},
         "odom_linear_velocity": pa.array(odo_lin.astype(np.float32)),
         "odom_angular_velocity": pa.array(odo_ang.astype(np.float32)),
-        "imu_angular_velocity": _fixed_list(imu_gyro, 3),
-        "imu_linear_acceleration": _fixed_list(imu_acc, 3),
-        "lidar": _fixed_list(lidar, 360),
+        "imu_angular_velocity": fixed_list_array(imu_gyro, 3),
+        "imu_linear_acceleration": fixed_list_array(imu_acc, 3),
+        "lidar": fixed_list_array(lidar, 360),
         "source_file": pa.array([path.name] * n, pa.string()),
         "rollout_number": pa.array(np.full(n, rollout, np.int32)),
     }
     return pa.table(columns), world.summary, image_digests(jpegs)
-
-
-def _read_or_error(path: Path, options: ReconOptions) -> tuple[pa.Table, dict[str, Any], list[bytes]] | RevindError:
-    try:
-        return read_trajectory(path, options)
-    except RevindError as err:
-        return err
-    except Exception as err:  # noqa: BLE001 - any unreadable file is reported, never a traceback
-        return InputError(f"cannot be read ({type(err).__name__}: {err})", path=path)
-
-
-def first_fix(files: Sequence[Path]) -> tuple[float, float] | None:
-    """The first GPS fix of the first file that has one: the dataset's origin for east/north."""
-    for f in files:
-        try:
-            with h5py.File(f, "r") as h:
-                latlong = h["gps/latlong"][()]
-                fixed = h["gps/is_fixed"][()].astype(bool)
-        except (OSError, KeyError):
-            continue
-        ok = fixed & np.isfinite(latlong).all(axis=1) if len(fixed) == len(latlong) else np.zeros(0, bool)
-        if ok.any():
-            i = int(np.argmax(ok))
-            return float(latlong[i, 0]), float(latlong[i, 1])
-    return None
-
-
-_progress_queue: Any = None
-
-
-def _init_worker(queue: Any) -> None:
-    global _progress_queue
-    _progress_queue = queue
-
-
-def _convert_segment(
-    files: Sequence[Path], segment: ShardSequenceWriter, options: ReconOptions, on_error: str
-) -> tuple[SegmentResult, list[tuple[str, str]]]:
-    """Convert a contiguous run of files into one segment of shards (runs in a worker process)."""
-    skipped: list[tuple[str, str]] = []
-    try:
-        for f in files:
-            result = _read_or_error(f, options)
-            if isinstance(result, RevindError):
-                if on_error != "skip":
-                    raise result
-                skipped.append((str(f), result.one_line()))
-            else:
-                segment.add_trajectory(*result)
-            if _progress_queue is not None:
-                _progress_queue.put(1)
-        return segment.close(), skipped
-    except BaseException:
-        segment.abort()
-        raise
 
 
 RUN_BYTES = 64 * 2**20
@@ -318,31 +244,40 @@ def split_runs(files: Sequence[Path], min_bytes: int | None = None) -> list[list
     return runs
 
 
-def _run_parallel(
-    runs: list[list[Path]], writer: DatasetWriter, options: ReconOptions, on_error: str, workers: int, bar: tqdm
-) -> list[tuple[SegmentResult, list[tuple[str, str]]]]:
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    with cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = [
-            pool.submit(_convert_segment, run, writer.segment_writer(i), options, on_error)
-            for i, run in enumerate(runs)
-        ]
-        try:
-            pending = set(futures)
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()  # raise the first error at once
-                while not queue.empty():
-                    bar.update(queue.get())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-    return [f.result() for f in futures]
+@dataclass(frozen=True)
+class ReconSource:
+    """RECON HDF5 files as a conversion :class:`~datatools.conversion.Source`: one item per file."""
+
+    files: tuple[Path, ...]
+    options: ReconOptions = ReconOptions()
+    kind: str = "recon"
+    unit: str = "file"
+
+    def items(self) -> Sequence[Path]:
+        return self.files
+
+    def tasks(self, workers: int) -> list[list[Path]]:
+        return split_runs(self.files)
+
+    def fixes(self, item: Path) -> Iterator[tuple[float, float]]:
+        with h5py.File(item, "r") as h:
+            latlong = h["gps/latlong"][()]
+            fixed = h["gps/is_fixed"][()].astype(bool)
+        if len(fixed) == len(latlong):
+            ok = fixed & np.isfinite(latlong).all(axis=1)
+            yield from ((float(row[0]), float(row[1])) for row in latlong[ok])
+
+    def convert(self, item: Path, add: Sink) -> None:
+        add(*read_trajectory(item, self.options))
+
+    def name(self, item: Path) -> str:
+        return str(item)
+
+    def unreadable(self, item: Path, err: Exception) -> RevindError:
+        return InputError(f"cannot be read ({type(err).__name__}: {err})", path=item)
+
+    def nothing_converted(self, output: Path) -> RevindError:
+        return InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
 
 
 @dataclass
@@ -372,40 +307,18 @@ def convert_recon(
     """
     if camera not in CAMERAS:
         raise InputError(f"unknown camera {camera!r}", field="--camera", hint="use left or right")
-    output = Path(output)
-    if output.exists() and not overwrite:
-        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
-    files = find_sources(sources)
-    options = ReconOptions(camera=camera)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(files)))
-    runs = split_runs(files)
-    skipped: list[tuple[str, str]] = []
-    with DatasetWriter(
+    output = check_output(output, overwrite)
+    files = find_sources(sources, LAYOUT)
+    done = conversion.convert(
+        ReconSource(tuple(files), ReconOptions(camera=camera)),
         output,
-        name=name or output.name,
+        name=name,
         sources=[str(f) for f in files],
         converter={"kind": "recon", "camera": camera},
+        workers=workers,
+        on_error=on_error,
         overwrite=overwrite,
-        origin=first_fix(files),
-    ) as writer:
-        bar = tqdm(total=len(files), unit="file", desc="convert recon", disable=not progress)
-        if engine.is_ray:
-            calls = [(run, writer.segment_writer(i), options, on_error) for i, run in enumerate(runs)]
-            results = ray_map(_convert_segment, calls, engine, lambda i: bar.update(len(runs[i])))
-        elif len(runs) == 1 or workers == 1:
-            _init_worker(None)
-            results = []
-            for i, run in enumerate(runs):
-                results.append(_convert_segment(run, writer.segment_writer(i), options, on_error))
-                bar.update(len(run))
-        else:
-            results = _run_parallel(runs, writer, options, on_error, workers, bar)
-        bar.close()
-        for segment, skips in results:
-            writer.add_segment(segment)
-            skipped += skips
-        frames = sum(sum(seg.rows) for seg, _ in results)
-        written = sum(seg.num_trajectories for seg, _ in results)
-        if written == 0:
-            raise InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
-    return ConversionReport(output=output, frames=frames, trajectories=written, skipped=skipped)
+        progress=progress,
+        engine=engine,
+    )
+    return ConversionReport(output=output, frames=done.frames, trajectories=done.trajectories, skipped=done.skipped)
