@@ -201,29 +201,11 @@ def run_task(source: Source[Item], items: Sequence[Item], segment: ShardSequence
     result = TaskResult(None)
     try:
         for item in items:
-            written = 0
-
-            def add(table: pa.Table, summary: dict[str, Any], digests: list[bytes]) -> None:
-                nonlocal written
-                segment.add_trajectory(table, summary, digests)
-                written += 1
-
-            try:
-                result.infos.append(source.convert(item, add))
-            except RevindError as err:
-                _skip_or_raise(result, source.name(item), err, on_error, written and len(items) > 1)
-                if written:
-                    segment.discard()
-                    return result
-            except Exception as err:  # noqa: BLE001 - the source turns it into one line, or it is re-raised
-                wrapped = source.unreadable(item, err)
-                if wrapped is None:
-                    raise
-                _skip_or_raise(result, source.name(item), wrapped, on_error, written and len(items) > 1)
-                if written:
-                    segment.discard()
-                    return result
+            written = _convert_item(source, item, segment, on_error, result)
             report_progress(1)
+            if written is None:  # skipped after writing: its trajectories go with the segment
+                segment.discard()
+                return result
         result.segment = segment.close()
         return result
     except BaseException:
@@ -231,10 +213,32 @@ def run_task(source: Source[Item], items: Sequence[Item], segment: ShardSequence
         raise
 
 
-def _skip_or_raise(result: TaskResult, name: str, err: RevindError, on_error: str, shared: bool | int) -> None:
-    if on_error != "skip" or shared:  # a failed item that wrote into a shared segment cannot be left out alone
-        raise err
-    result.skipped.append((name, err.one_line()))
+def _convert_item(
+    source: Source[Item], item: Item, segment: ShardSequenceWriter, on_error: str, result: TaskResult
+) -> int | None:
+    """Convert one item into ``segment`` under the error policy: the trajectories written, or None when it was
+    skipped after writing some (only a task of one item may do that; in a longer one the error is raised)."""
+    written = 0
+
+    def add(table: pa.Table, summary: dict[str, Any], digests: list[bytes]) -> None:
+        nonlocal written
+        segment.add_trajectory(table, summary, digests)
+        written += 1
+
+    try:
+        result.infos.append(source.convert(item, add))
+        return written
+    except RevindError as err:
+        error = err
+    except Exception as err:  # noqa: BLE001 - the source turns it into one line, or it is re-raised
+        wrapped = source.unreadable(item, err)
+        if wrapped is None:
+            raise
+        error = wrapped
+    if on_error != "skip" or (written and segment.result.num_trajectories > written):
+        raise error
+    result.skipped.append((source.name(item), error.one_line()))
+    return None if written else 0
 
 
 def convert(

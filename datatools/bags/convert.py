@@ -14,9 +14,7 @@ JPEGs packed into Arrow blocks as it grows. ``--max-segment-frames`` (default 20
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
-import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-from datatools import images
+from datatools import conversion, images
 from datatools.bags import messages as m
 from datatools.bags.containers import Container, open_recording
 from datatools.bags.errors import BagError, SyncError
@@ -42,9 +40,10 @@ from datatools.bags.sync import (
     split_on_stops,
 )
 from datatools.bags.topics import ROLE_TYPES, ROLES, TopicChoice, choose_topics
-from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter
-from datatools.engines import LOCAL, EngineConfig, ray_map
-from datatools.errors import OutputExistsError, RevindError
+from datatools.conversion import Sink, SourceLayout, check_output, find_sources, fixed_list_array, resolve_workers
+from datatools.dataset import DatasetWriter
+from datatools.engines import LOCAL, EngineConfig
+from datatools.errors import RevindError
 from datatools.world_frame import FusionConfig, trajectory_world_frame, world_columns
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
@@ -105,45 +104,27 @@ class BagConversionReport:
     bags: list[BagReport]
 
 
-def find_sources(sources: Iterable[str | Path]) -> list[Path]:
-    """Bags named or found under folders (a folder with metadata.yaml is one rosbag2 bag), sorted by stem."""
-    found: list[Path] = []
-
-    def walk(folder: Path) -> None:
-        for entry in sorted(folder.iterdir()):
-            if entry.is_dir():
-                if (entry / "metadata.yaml").is_file():
-                    found.append(entry)
-                else:
-                    walk(entry)
-            elif entry.suffix.lower() in BAG_SUFFIXES:
-                found.append(entry)
-
-    for src in sources:
-        p = Path(src)
-        if p.is_dir() and not (p / "metadata.yaml").is_file():
-            walk(p)
-        elif p.exists():
-            found.append(p)
-        else:
-            raise BagError("no such file or folder", path=p, hint="pass .bag/.db3/.mcap files or rosbag2 folders")
-    if not found:
-        raise BagError("no bags found", path=", ".join(map(str, sources)), hint="expected .bag, .db3, .mcap or rosbag2")
-    by_stem: dict[str, Path] = {}
-    for f in found:
-        stem = bag_stem(f)
-        if stem in by_stem and by_stem[stem].resolve() != f.resolve():
-            raise BagError(
-                f"two sources share the trajectory id prefix {stem!r} (also {by_stem[stem]})",
-                path=f,
-                hint="rename one, or convert them into separate datasets",
-            )
-        by_stem[stem] = f
-    return [by_stem[k] for k in sorted(by_stem, key=lambda s: f"{s}_s")]
-
-
 def bag_stem(path: Path) -> str:
     return path.name if path.is_dir() else path.stem
+
+
+def is_rosbag2_folder(path: Path) -> bool:
+    return (path / "metadata.yaml").is_file()
+
+
+LAYOUT = SourceLayout(
+    error=BagError,
+    is_file=lambda p: p.suffix.lower() in BAG_SUFFIXES,
+    is_folder=is_rosbag2_folder,
+    trajectory_id=bag_stem,
+    sort_key=lambda stem: f"{stem}_s",
+    missing_hint="pass .bag/.db3/.mcap files or rosbag2 folders",
+    none_found="no bags found",
+    none_hint="expected .bag, .db3, .mcap or rosbag2",
+    id_name="trajectory id prefix",
+    duplicate_hint="rename one, or convert them into separate datasets",
+)
+"""Bag sources: .bag/.db3/.mcap files and rosbag2 folders (a folder with metadata.yaml), sorted by stem."""
 
 
 # ------------------------------------------------------------------------------------ one bag
@@ -333,11 +314,6 @@ def _image_column(frames: list[Candidate]) -> pa.ChunkedArray:
     return pa.chunked_array(chunks, pa.binary())
 
 
-def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
-    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
-
-
 def segment_table(
     frames: list[Candidate], traj_id: str, source: str, options: BagOptions
 ) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
@@ -369,15 +345,12 @@ def segment_table(
         "gps_is_fixed": pa.array(gps[:, 3] == 1.0),
         "odom_linear_velocity": pa.array(odom[:, 3].astype(np.float32)),
         "odom_angular_velocity": pa.array(odom[:, 4].astype(np.float32)),
-        "imu_angular_velocity": _fixed_list(imu[:, :3], 3),
-        "imu_linear_acceleration": _fixed_list(imu[:, 3:], 3),
+        "imu_angular_velocity": fixed_list_array(imu[:, :3], 3),
+        "imu_linear_acceleration": fixed_list_array(imu[:, 3:], 3),
         "log_time": pa.array(np.array([f.log_ns for f in frames], np.int64) / NS, pa.float64()),
         "source_file": pa.array([source] * n, pa.string()),
     }
     return pa.table(columns), world.summary, [f.digest for f in frames]  # type: ignore[misc]
-
-
-Sink = Callable[[pa.Table, dict[str, Any], list[bytes]], None]
 
 
 def convert_one(
@@ -446,50 +419,49 @@ def convert_one(
 # ------------------------------------------------------------------------------------ many bags
 
 
-def first_fix(recordings: Sequence[list[Path]], options: BagOptions) -> tuple[float, float] | None:
-    """The first GPS fix of the first recording that has one: the dataset's origin for east/north.
-
-    Fixed before any trajectory is written, so serial and parallel conversions give the same columns.
-    """
-    for parts in recordings:
-        try:
-            with open_recording(parts) as container:
-                choice = pick_topics(container, options, parts[0])
-                if choice.gps is None:
-                    continue
-                decode = _decoders(container, choice)[choice.gps]
-                for _topic, _log, raw in container.messages([choice.gps]):
-                    lat, lon = decode(raw)[1][:2]
-                    if np.isfinite(lat) and np.isfinite(lon):
-                        return float(lat), float(lon)
-        except RevindError:
-            continue  # the conversion reports it
-    return None
+def gps_fixes(parts: list[Path], options: BagOptions) -> Iterator[tuple[float, float]]:
+    """The (lat, lon) of a recording's GPS messages in recording order (none without a GPS topic)."""
+    with open_recording(parts) as container:
+        choice = pick_topics(container, options, parts[0])
+        if choice.gps is None:
+            return
+        decode = _decoders(container, choice)[choice.gps]
+        for _topic, _log, raw in container.messages([choice.gps]):
+            lat, lon = decode(raw)[1][:2]
+            yield lat, lon
 
 
-def _discard(segment: ShardSequenceWriter) -> None:
-    """Abort a segment and remove the shards it wrote (a bag skipped half-way leaves nothing)."""
-    segment.abort()
-    for name in segment.result.shards:
-        (segment.folder / name).unlink(missing_ok=True)
+@dataclass(frozen=True)
+class BagSource:
+    """Recordings as a conversion :class:`~datatools.conversion.Source`: one item (and task) per recording."""
 
+    recordings: tuple[tuple[Path, ...], ...]
+    options: BagOptions = BagOptions()
+    progress: bool = False
+    """A bar over the messages of each recording (for a single recording converted inline)."""
+    kind: str = "bag"
+    unit: str = "bag"
 
-def convert_to_segment(
-    recording: list[Path], options: BagOptions, segment: ShardSequenceWriter, progress: bool = False
-) -> tuple[SegmentResult | None, BagReport | RevindError]:
-    """Convert one recording into one segment of shards (in a worker process, or inline)."""
-    try:
-        report = convert_one(recording, options, segment.add_trajectory, progress)
-        return segment.close(), report
-    except RevindError as err:
-        _discard(segment)
-        return None, err
-    except Exception as err:  # noqa: BLE001 - reported as one line, never a traceback
-        _discard(segment)
-        return None, BagError(f"cannot be converted ({type(err).__name__}: {err})", path=recording[0])
-    except BaseException:
-        _discard(segment)
-        raise
+    def items(self) -> Sequence[list[Path]]:
+        return [list(parts) for parts in self.recordings]
+
+    def tasks(self, workers: int) -> list[list[list[Path]]]:
+        return [[parts] for parts in self.items()]
+
+    def fixes(self, item: list[Path]) -> Iterator[tuple[float, float]]:
+        return gps_fixes(item, self.options)
+
+    def convert(self, item: list[Path], add: Sink) -> BagReport:
+        return convert_one(item, self.options, add, self.progress)
+
+    def name(self, item: list[Path]) -> str:
+        return " + ".join(map(str, item))
+
+    def unreadable(self, item: list[Path], err: Exception) -> RevindError:
+        return BagError(f"cannot be converted ({type(err).__name__}: {err})", path=item[0])
+
+    def nothing_converted(self, output: Path) -> RevindError:
+        return BagError("no bag could be converted", path=str(output), hint="see the skipped bags")
 
 
 def convert_bags(
@@ -514,14 +486,10 @@ def convert_bags(
     dataset is the same either way.
     """
     options.validate()
-    output = Path(output)
-    if output.exists() and not overwrite:
-        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
-    paths = find_sources(sources)
-    recordings = [paths] if merge else [[p] for p in paths]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(recordings)))
-    skipped: list[tuple[str, str]] = []
-    reports: list[BagReport] = []
+    output = check_output(output, overwrite)
+    paths = find_sources(sources, LAYOUT)
+    recordings = (tuple(paths),) if merge else tuple((p,) for p in paths)
+    workers = resolve_workers(workers, len(recordings))
     converter = {
         "kind": "bag",
         "clock": options.clock,
@@ -531,64 +499,24 @@ def convert_bags(
         "order": "sources sorted by name",
         "merged": merge,
     }
-    with DatasetWriter(
+
+    def add_reports(writer: DatasetWriter, reports: list[BagReport]) -> None:
+        writer.converter["bags"] = [r.to_json() for r in reports]
+
+    single = len(recordings) == 1
+    done = conversion.convert(
+        BagSource(recordings, options, progress=progress and single and workers <= 1 and not engine.is_ray),
         output,
-        name=name or output.name,
+        name=name,
         sources=[str(p) for p in paths],
         converter=converter,
+        workers=workers,
+        on_error=on_error,
         overwrite=overwrite,
-        origin=first_fix(recordings, options),
-    ) as writer:
-        bar = tqdm(total=len(recordings), unit="bag", desc="convert bag", disable=not progress or len(recordings) == 1)
-        outcomes = _segments(recordings, options, workers, writer, progress, engine)
-        for parts, (segment, result) in zip(recordings, outcomes, strict=True):
-            bar.update(1)
-            if isinstance(result, RevindError):
-                if on_error == "skip":
-                    skipped.append((" + ".join(map(str, parts)), result.one_line()))
-                    continue
-                raise result
-            writer.add_segment(segment)  # type: ignore[arg-type]
-            reports.append(result)
-        bar.close()
-        if not reports:
-            raise BagError("no bag could be converted", path=str(output), hint="see the skipped bags")
-        writer.converter["bags"] = [r.to_json() for r in reports]
-    return BagConversionReport(
-        output=output,
-        frames=sum(r.frames for r in reports),
-        trajectories=sum(r.trajectories for r in reports),
-        skipped=skipped,
-        bags=reports,
+        progress=progress and not single,
+        engine=engine,
+        finish=add_reports,
     )
-
-
-def _segments(
-    recordings: Sequence[list[Path]],
-    options: BagOptions,
-    workers: int,
-    writer: DatasetWriter,
-    progress: bool,
-    engine: EngineConfig = LOCAL,
-) -> Iterator[tuple[SegmentResult | None, BagReport | RevindError]]:
-    """(segment, report or error) per recording, in source order."""
-    if engine.is_ray:
-        calls = [(parts, options, writer.segment_writer(i)) for i, parts in enumerate(recordings)]
-        yield from ray_map(convert_to_segment, calls, engine, lambda i: None)
-        return
-    if workers <= 1:
-        for i, parts in enumerate(recordings):
-            yield convert_to_segment(parts, options, writer.segment_writer(i), progress and len(recordings) == 1)
-        return
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [
-            pool.submit(convert_to_segment, parts, options, writer.segment_writer(i))
-            for i, parts in enumerate(recordings)
-        ]
-        try:
-            for fut in futures:
-                yield fut.result()
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    return BagConversionReport(
+        output=output, frames=done.frames, trajectories=done.trajectories, skipped=done.skipped, bags=done.infos
+    )
