@@ -21,11 +21,8 @@ dict, a file that is not a JPEG, images of another size.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
-import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,11 +30,11 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from tqdm import tqdm
 
-from datatools import images
-from datatools.dataset import Dataset, DatasetWriter, SegmentResult, ShardSequenceWriter, image_digests
-from datatools.errors import DatasetError, OutputExistsError, RevindError
+from datatools import conversion, images
+from datatools.conversion import Sink, check_output
+from datatools.dataset import Dataset, image_digests
+from datatools.errors import DatasetError, RevindError
 from datatools.gnm.errors import GnmInputError
 from datatools.gnm.export import EXTRAS_FRAMES, MANIFEST, OPTIONAL_COLUMNS, TRAJ_DATA, column_numpy
 from datatools.gnm.safe_pickle import load_traj_data
@@ -225,42 +222,6 @@ def read_trajectory(
     return table, summary, image_digests(jpegs)
 
 
-def first_fix(folders: Sequence[Path]) -> tuple[float, float] | None:
-    """The first GPS fix in the extras of the first folders that carry one: the dataset's east/north origin."""
-    for folder in folders:
-        path = folder / EXTRAS_FRAMES
-        if not path.is_file():
-            continue
-        try:
-            table = pq.read_table(path, columns=["lat", "lon"])
-        except (pa.ArrowException, OSError, KeyError):
-            continue
-        lat = column_numpy(table, "lat")
-        lon = column_numpy(table, "lon")
-        ok = np.isfinite(lat) & np.isfinite(lon)
-        if ok.any():
-            i = int(np.argmax(ok))
-            return float(lat[i]), float(lon[i])
-    return None
-
-
-_progress: Any = None
-
-
-def _init_worker(queue: Any) -> None:
-    global _progress
-    _progress = queue
-
-
-@dataclass
-class _RunResult:
-    segment: SegmentResult
-    skipped: list[tuple[str, str]]
-    restored: int
-    sets: list[dict[str, np.ndarray]]
-    """Per converted trajectory, in order: its ``label.<name>``/``reward.<name>`` extras columns."""
-
-
 def read_sets(folder: Path) -> dict[str, np.ndarray]:
     """The label and reward columns a ``revind export gnm`` left in ``revind_frames.parquet`` (if any)."""
     path = folder / EXTRAS_FRAMES
@@ -273,31 +234,58 @@ def read_sets(folder: Path) -> dict[str, np.ndarray]:
     return {n: column_numpy(table, n).astype(np.float32) for n in names}
 
 
-def _convert_run(folders: Sequence[Path], segment: ShardSequenceWriter, rate_hz: float, on_error: str) -> _RunResult:
-    skipped: list[tuple[str, str]] = []
-    sets: list[dict[str, np.ndarray]] = []
-    restored = 0
-    try:
-        for folder in folders:
-            try:
-                table, summary, digests = read_trajectory(folder, rate_hz)
-                try:
-                    segment.add_trajectory(table, summary, digests)
-                except DatasetError as err:  # e.g. another image size than the trajectories before
-                    raise GnmInputError(err.problem, path=folder, field=err.field, hint=err.hint) from err
-            except RevindError as err:
-                if on_error != "skip":
-                    raise
-                skipped.append((str(folder), err.one_line()))
-            else:
-                restored += summary["source"] == "revind_extras"
-                sets.append(read_sets(folder))
-            if _progress is not None:
-                _progress.put(1)
-        return _RunResult(segment.close(), skipped, restored, sets)
-    except BaseException:
-        segment.abort()
-        raise
+def extras_fixes(folder: Path) -> Iterator[tuple[float, float]]:
+    """The (lat, lon) rows of a trajectory's ``revind_frames.parquet`` (none without one)."""
+    path = folder / EXTRAS_FRAMES
+    if not path.is_file():
+        return
+    table = pq.read_table(path, columns=["lat", "lon"])
+    yield from zip(column_numpy(table, "lat").tolist(), column_numpy(table, "lon").tolist(), strict=True)
+
+
+@dataclass(frozen=True)
+class _Converted:
+    restored: bool
+    """The trajectory's extras restored its timestamps, GPS and heading."""
+    sets: dict[str, np.ndarray]
+    """Its ``label.<name>``/``reward.<name>`` extras columns."""
+
+
+@dataclass(frozen=True)
+class GnmSource:
+    """GNM trajectory folders as a conversion :class:`~datatools.conversion.Source`: one item per folder."""
+
+    folders: tuple[Path, ...]
+    root: str
+    rate_hz: float = DEFAULT_RATE_HZ
+    kind: str = "gnm"
+    unit: str = "traj"
+
+    def items(self) -> Sequence[Path]:
+        return self.folders
+
+    def tasks(self, workers: int) -> list[list[Path]]:
+        return _runs(self.folders, workers) if workers > 1 else [list(self.folders)]
+
+    def fixes(self, item: Path) -> Iterator[tuple[float, float]]:
+        return extras_fixes(item)
+
+    def convert(self, item: Path, add: Sink) -> _Converted:
+        table, summary, digests = read_trajectory(item, self.rate_hz)
+        try:
+            add(table, summary, digests)
+        except DatasetError as err:  # e.g. another image size than the trajectories before
+            raise GnmInputError(err.problem, path=item, field=err.field, hint=err.hint) from err
+        return _Converted(summary["source"] == "revind_extras", read_sets(item))
+
+    def name(self, item: Path) -> str:
+        return str(item)
+
+    def unreadable(self, item: Path, err: Exception) -> None:
+        return None
+
+    def nothing_converted(self, output: Path) -> RevindError:
+        return GnmInputError("no trajectory could be converted", path=self.root, hint="see the skipped folders")
 
 
 def _runs(folders: Sequence[Path], workers: int) -> list[list[Path]]:
@@ -320,43 +308,29 @@ def convert_gnm(
     name: str | None = None,
 ) -> ImportReport:
     """Convert a GNM data folder into a new dataset at ``output`` (see the module docstring)."""
-    output = Path(output)
-    if output.exists() and not overwrite:
-        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+    output = check_output(output, overwrite)
     if not rate_hz > 0:
         raise GnmInputError(f"{rate_hz} is not a positive rate", field="--rate", hint="frames per second, e.g. 4")
     folders = find_trajectories(source)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(folders)))
-    runs = _runs(folders, workers) if workers > 1 else [list(folders)]
-    with DatasetWriter(
+    done = conversion.convert(
+        GnmSource(tuple(folders), str(source), rate_hz),
         output,
-        name=name or output.name,
+        name=name,
         sources=[str(f) for f in folders],
         converter={"kind": "gnm", "rate_hz": rate_hz},
+        workers=workers,
+        on_error=on_error,
         overwrite=overwrite,
-        origin=first_fix(folders),
-    ) as writer:
-        bar = tqdm(total=len(folders), unit="traj", desc="convert gnm", disable=not progress)
-        if len(runs) == 1:
-            _init_worker(None)
-            results = [_convert_run(runs[0], writer.segment_writer(0), rate_hz, on_error)]
-            bar.update(len(folders))
-        else:
-            results = _run_parallel(runs, writer, rate_hz, on_error, workers, bar)
-        bar.close()
-        for result in results:
-            writer.add_segment(result.segment)
-        written = sum(r.segment.num_trajectories for r in results)
-        if written == 0:
-            raise GnmInputError("no trajectory could be converted", path=source, hint="see the skipped folders")
-    sets = [t for r in results for t in r.sets]
+        progress=progress,
+    )
+    sets = [info.sets for info in done.infos]
     restored_sets = restore_sets(Dataset(output), sets, export_manifest(source).get("set_meta") or {}, source)
     return ImportReport(
         output=output,
-        frames=sum(sum(r.segment.rows) for r in results),
-        trajectories=written,
-        skipped=[s for r in results for s in r.skipped],
-        restored_extras=sum(r.restored for r in results),
+        frames=done.frames,
+        trajectories=done.trajectories,
+        skipped=done.skipped,
+        restored_extras=sum(info.restored for info in done.infos),
         restored_sets=restored_sets,
     )
 
@@ -403,29 +377,3 @@ def restore_sets(
         writer.commit({**kept, "imported_from": str(source)})
         restored.append(key)
     return restored
-
-
-def _run_parallel(
-    runs: list[list[Path]], writer: DatasetWriter, rate_hz: float, on_error: str, workers: int, bar: tqdm
-) -> list[_RunResult]:
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    with cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = [
-            pool.submit(_convert_run, run, writer.segment_writer(i), rate_hz, on_error) for i, run in enumerate(runs)
-        ]
-        try:
-            pending = set(futures)
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()
-                while not queue.empty():
-                    bar.update(queue.get())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-    return [f.result() for f in futures]
