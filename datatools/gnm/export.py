@@ -38,9 +38,7 @@ Rules:
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
 import os
 import re
 import time
@@ -60,6 +58,7 @@ from tqdm import tqdm
 from datatools import images
 from datatools.atomic import atomic_dir, atomic_write_json, sweep_stale_siblings
 from datatools.dataset import ROW_GROUP_ROWS, Dataset
+from datatools.engines import report_progress, run_calls
 from datatools.errors import DatasetError, OutputExistsError
 from datatools.gnm.errors import WhereError
 from datatools.gnm.safe_pickle import dumps_portable
@@ -304,12 +303,11 @@ class _Job:
 
 _job: _Job | None = None
 _sets: dict[str, NDArray[np.float32]] = {}
-_progress: Any = None
 
 
-def _init_worker(job: _Job, sets: dict[str, NDArray[np.float32]], queue: Any) -> None:
-    global _job, _sets, _progress
-    _job, _sets, _progress = job, sets, queue
+def _init_worker(job: _Job | None, sets: dict[str, NDArray[np.float32]]) -> None:
+    global _job, _sets
+    _job, _sets = job, sets
 
 
 class RowReader:
@@ -388,8 +386,7 @@ def _write_batch(stretches: Sequence[Stretch]) -> int:
     reader = RowReader(Dataset(_job.dataset), FRAME_COLUMNS + _job.optional)
     for s in stretches:
         _write_stretch(reader, s, _job)
-        if _progress is not None:
-            _progress.put(s.length)
+        report_progress(s.length)
     return len(stretches)
 
 
@@ -405,37 +402,6 @@ def batches(stretches: Sequence[Stretch], count: int) -> list[list[Stretch]]:
             out.append(list(stretches[start:cut]))
             start = cut
     return out
-
-
-def _run_batches(
-    groups: list[list[Stretch]], job: _Job, sets: dict[str, NDArray[np.float32]], workers: int, bar: tqdm
-) -> None:
-    if workers <= 1 or len(groups) <= 1:
-        _init_worker(job, sets, None)
-        for group in groups:
-            _write_batch(group)
-            bar.update(sum(s.length for s in group))
-        return
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    with cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(job, sets, queue)
-    ) as pool:
-        futures = [pool.submit(_write_batch, g) for g in groups]
-        try:
-            pending = set(futures)
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()
-                while not queue.empty():
-                    bar.update(queue.get())
-            while not queue.empty():
-                bar.update(queue.get())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
 
 
 # ------------------------------------------------------------------------------------------ export
@@ -489,41 +455,70 @@ def _stale_cache_files(root: Path, name: str) -> list[Path]:
     return sorted(p for p in splits.rglob("*") if p.name.endswith(".lmdb") or p.name.startswith("dataset_dist_"))
 
 
-def export_gnm(
-    dataset: str | Path, output: str | Path, config: ExportConfig = ExportConfig(), *, progress: bool = True
-) -> ExportReport:
-    """Export ``dataset`` into ``output`` (see the module docstring); returns what was written and dropped."""
-    ds = Dataset(dataset)
-    output = Path(output)
-    if output.exists() and not config.overwrite:
-        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+@dataclass
+class _Plan:
+    """What an export writes, decided before anything is written."""
+
+    name: str
+    where: Where | None
+    size: tuple[int, int] | None
+    """Output (width, height); None copies the source's bytes."""
+    out_size: tuple[int, int]
+    source_frames: int
+    sets: dict[str, NDArray[np.float32]]
+    stale_sets: dict[str, DatasetError]
+    stretches: list[Stretch]
+    dropped: dict[str, int]
+    train: list[str]
+    test: list[str]
+    spacing: float
+
+    @property
+    def frames(self) -> int:
+        return sum(s.length for s in self.stretches)
+
+
+def _output_size(ds: Dataset, config: ExportConfig) -> tuple[tuple[int, int] | None, tuple[int, int]]:
+    """(the size to resize to, None to copy the bytes; the size written)."""
+    size = config.image_size
+    if size is not None and tuple(size) == ds.image_size:
+        size = None
+    out_size = ds.image_size if size is None else tuple(size)
+    return size, (int(out_size[0]), int(out_size[1]))
+
+
+def _kept_frames(
+    ds: Dataset, where: Where | None, posed: NDArray[np.bool_], sets: dict[str, NDArray[np.float32]], stale: dict
+) -> tuple[NDArray[np.bool_] | None, dict[str, int]]:
+    """The frames to export (None: all) and the frames dropped by reason, before the length rule."""
+    n = len(posed)
+    dropped: dict[str, int] = {"no odometry pose (x, y or yaw is NaN)": int((~posed).sum())}
+    keep = None if posed.all() else posed
+    if where is not None:
+        values = _condition(ds, where, sets, stale)
+        holds = where.evaluate(values, n)
+        undefined = where.undefined(values, n) & posed
+        dropped["not labelled (NaN in the --where sets)"] = int(undefined.sum())
+        dropped["--where is false"] = int((~holds & ~undefined & posed).sum())
+        keep = holds & posed
+    return keep, dropped
+
+
+def _plan(ds: Dataset, config: ExportConfig) -> _Plan:
+    """Check the config against the dataset and choose the stretches, the splits and the spacing."""
     if config.min_length < 1:
         raise DatasetError(f"{config.min_length} is below 1", field="--min-length", hint="default 14")
     name = config.name or safe_name(ds.meta.name)
     if not _NAME_RE.match(name):
         raise DatasetError(f"{name!r} is not a plain name", field="--name", hint="use letters, digits, _ . -")
     where = parse_where(config.where) if config.where else None
-    size = config.image_size
-    if size is not None and tuple(size) == ds.image_size:
-        size = None
-    out_size = ds.image_size if size is None else tuple(size)
-
-    t_start = time.perf_counter()
+    size, out_size = _output_size(ds, config)
     meta_cols = ds.read_columns(["traj_id", "x", "y", "yaw"])
-    n = meta_cols.num_rows
     sets, stale_sets = _column_sets(ds)
-    posed = np.ones(n, bool)
+    posed = np.ones(meta_cols.num_rows, bool)
     for column in ("x", "y", "yaw"):
         posed &= np.isfinite(column_numpy(meta_cols, column))
-    dropped: dict[str, int] = {"no odometry pose (x, y or yaw is NaN)": int((~posed).sum())}
-    keep = None if posed.all() else posed
-    if where is not None:
-        values = _condition(ds, where, sets, stale_sets)
-        holds = where.evaluate(values, n)
-        undefined = where.undefined(values, n) & posed
-        dropped["not labelled (NaN in the --where sets)"] = int(undefined.sum())
-        dropped["--where is false"] = int((~holds & ~undefined & posed).sum())
-        keep = holds & posed
+    keep, dropped = _kept_frames(ds, where, posed, sets, stale_sets)
     stretches, too_short = plan_stretches(trajectory_bounds(meta_cols.column("traj_id")), keep, config.min_length)
     dropped[f"in a stretch shorter than --min-length {config.min_length}"] = too_short
     dropped = {reason: count for reason, count in dropped.items() if count}
@@ -536,69 +531,103 @@ def export_gnm(
         )
     train, test = assign_splits(stretches, config.split, config.seed)
     spacing = waypoint_spacing(column_numpy(meta_cols, "x"), column_numpy(meta_cols, "y"), stretches)
-    frames = sum(s.length for s in stretches)
+    return _Plan(
+        name, where, size, out_size, meta_cols.num_rows, sets, stale_sets, stretches, dropped, train, test, spacing
+    )
 
-    stale = _stale_cache_files(output, name) if output.exists() else []
-    workers = max(1, min(config.workers or os.cpu_count() or 1, len(stretches)))
+
+def _write_splits(tmp: Path, plan: _Plan) -> None:
+    """The split lists and ``data_config.yaml``."""
+    for split_name, names in (("train", plan.train), ("test", plan.test)):
+        folder = tmp / SPLITS_DIR / plan.name / split_name
+        folder.mkdir(parents=True)
+        (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in names))
+    (tmp / DATA_CONFIG).write_text(data_config_text(plan.name, plan.spacing))
+
+
+def _report(output: Path, plan: _Plan, stale_caches: int) -> ExportReport:
+    notes = [
+        f"visualnav-transformer caches images in {SPLITS_DIR}/{plan.name}/<split>/dataset_{plan.name}.lmdb and its "
+        "sample index in dataset_dist_*.pkl there, keyed by full image paths: after a re-export, or after "
+        "moving the data folder, delete those files in every copy of the split folders",
+    ]
+    if stale_caches:
+        notes.append(f"removed {stale_caches} stale loader cache file(s) of the previous export")
+    return ExportReport(
+        output=output,
+        name=plan.name,
+        trajectories=len(plan.stretches),
+        frames=plan.frames,
+        source_frames=plan.source_frames,
+        dropped=plan.dropped,
+        train=len(plan.train),
+        test=len(plan.test),
+        metric_waypoint_spacing=round(plan.spacing, 4),
+        image_size=plan.out_size,
+        notes=notes,
+    )
+
+
+def _manifest(ds: Dataset, config: ExportConfig, plan: _Plan, report: ExportReport) -> dict[str, Any]:
+    """``revind_export.json``: what was exported, from what, and what was dropped and why."""
+    return {
+        "format": EXPORT_FORMAT,
+        "version": 1,
+        "source": {"path": str(ds.path), "name": ds.meta.name, "fingerprint": ds.fingerprint},
+        "config": {**asdict(config), "image_size": list(plan.out_size), "name": plan.name},
+        "sets": sorted(plan.sets),
+        "set_meta": {key: _set_meta(ds, key) for key in sorted(plan.sets)},
+        "stale_sets_left_out": sorted(plan.stale_sets),
+        **{k: v for k, v in report.to_json().items() if k not in ("output", "notes", "seconds")},
+        "splits": {"train": plan.train, "test": plan.test},
+    }
+
+
+def export_gnm(
+    dataset: str | Path, output: str | Path, config: ExportConfig = ExportConfig(), *, progress: bool = True
+) -> ExportReport:
+    """Export ``dataset`` into ``output`` (see the module docstring); returns what was written and dropped."""
+    ds = Dataset(dataset)
+    output = Path(output)
+    if output.exists() and not config.overwrite:
+        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
+    t_start = time.perf_counter()
+    plan = _plan(ds, config)
+    stale = _stale_cache_files(output, plan.name) if output.exists() else []
+    workers = max(1, min(config.workers or os.cpu_count() or 1, len(plan.stretches)))
     sweep_stale_siblings(output)
     try:
         with atomic_dir(output, replace=config.overwrite, sync="filesystem") as tmp:
-            data_dir = tmp / name
+            data_dir = tmp / plan.name
             data_dir.mkdir()
             job = _Job(
                 str(ds.path),
                 str(data_dir),
-                size,
+                plan.size,
                 config.jpeg_quality,
                 ds.meta.name,
                 ds.fingerprint,
-                where and where.text,
+                plan.where and plan.where.text,
                 tuple(c for c in OPTIONAL_COLUMNS if c in ds.columns()),
             )
-            bar = tqdm(total=frames, unit="frame", desc="export gnm", disable=not progress)
+            bar = tqdm(total=plan.frames, unit="frame", desc="export gnm", disable=not progress)
             t_write = time.perf_counter()
-            _run_batches(batches(stretches, workers * 4), job, sets, workers, bar)
+            groups = [(g,) for g in batches(plan.stretches, workers * 4)]
+            run_calls(
+                _write_batch,
+                groups,
+                workers,
+                initializer=_init_worker,
+                initargs=(job, plan.sets),
+                on_progress=bar.update,
+            )
             t_commit = time.perf_counter()
             bar.close()
-            for split_name, names in (("train", train), ("test", test)):
-                folder = tmp / SPLITS_DIR / name / split_name
-                folder.mkdir(parents=True)
-                (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in names))
-            (tmp / DATA_CONFIG).write_text(data_config_text(name, spacing))
-            notes = [
-                f"visualnav-transformer caches images in {SPLITS_DIR}/{name}/<split>/dataset_{name}.lmdb and its "
-                "sample index in dataset_dist_*.pkl there, keyed by full image paths: after a re-export, or after "
-                "moving the data folder, delete those files in every copy of the split folders",
-            ]
-            if stale:
-                notes.append(f"removed {len(stale)} stale loader cache file(s) of the previous export")
-            report = ExportReport(
-                output=output,
-                name=name,
-                trajectories=len(stretches),
-                frames=frames,
-                source_frames=n,
-                dropped=dropped,
-                train=len(train),
-                test=len(test),
-                metric_waypoint_spacing=round(spacing, 4),
-                image_size=(int(out_size[0]), int(out_size[1])),
-                notes=notes,
-            )
-            manifest = {
-                "format": EXPORT_FORMAT,
-                "version": 1,
-                "source": {"path": str(ds.path), "name": ds.meta.name, "fingerprint": ds.fingerprint},
-                "config": {**asdict(config), "image_size": list(out_size), "name": name},
-                "sets": sorted(sets),
-                "set_meta": {key: _set_meta(ds, key) for key in sorted(sets)},
-                "stale_sets_left_out": sorted(stale_sets),
-                **{k: v for k, v in report.to_json().items() if k not in ("output", "notes", "seconds")},
-                "splits": {"train": train, "test": test},
-            }
-            atomic_write_json(tmp / MANIFEST, manifest)
+            _write_splits(tmp, plan)
+            report = _report(output, plan, len(stale))
+            atomic_write_json(tmp / MANIFEST, _manifest(ds, config, plan, report))
     finally:
-        _init_worker(None, {}, None)  # type: ignore[arg-type]
+        _init_worker(None, {})
     report.seconds = {
         "plan": round(t_write - t_start, 3),
         "write": round(t_commit - t_write, 3),
