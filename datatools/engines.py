@@ -1,6 +1,6 @@
 """Which engine runs a bulk job: the local process pool (default) or a Ray cluster (``--engine ray``).
 
-Every process pool of the toolkit runs through :func:`pool_completed` / :func:`run_calls`: module-level
+Every process pool of the toolkit runs through :func:`completed_calls` / :func:`run_calls`: module-level
 functions over a list of calls, the first error raised at once (the rest cancelled), and progress
 reported from the workers with :func:`report_progress`.
 
@@ -284,6 +284,36 @@ def pool_completed(
             raise
 
 
+def completed_calls(
+    fn: Callable[..., Any],
+    calls: Sequence[tuple[Any, ...]],
+    workers: int,
+    *,
+    start_method: str = "fork",
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+    on_progress: Callable[[int], None] | None = None,
+) -> Iterator[tuple[int, Any]]:
+    """``(i, fn(*calls[i]))`` as each call finishes: inline, in order, when ``workers`` is 1 or there is one
+    call (``initializer`` then runs in this process), else in a pool (:func:`pool_completed`)."""
+    if workers <= 1 or len(calls) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
+        with progress_to(on_progress):
+            for i, call in enumerate(calls):
+                yield i, fn(*call)
+        return
+    yield from pool_completed(
+        fn,
+        calls,
+        workers,
+        start_method=start_method,
+        initializer=initializer,
+        initargs=initargs,
+        on_progress=on_progress,
+    )
+
+
 def run_calls(
     fn: Callable[..., Any],
     calls: Sequence[tuple[Any, ...]],
@@ -294,15 +324,9 @@ def run_calls(
     initargs: tuple[Any, ...] = (),
     on_progress: Callable[[int], None] | None = None,
 ) -> list[Any]:
-    """``fn(*call)`` for each call, results in call order: inline when ``workers`` is 1 or there is one call
-    (``initializer`` then runs in this process), else in a pool (:func:`pool_completed`)."""
-    if workers <= 1 or len(calls) <= 1:
-        if initializer is not None:
-            initializer(*initargs)
-        with progress_to(on_progress):
-            return [fn(*call) for call in calls]
+    """``fn(*call)`` for each call, results in call order (:func:`completed_calls`)."""
     results: list[Any] = [None] * len(calls)
-    for i, result in pool_completed(
+    for i, result in completed_calls(
         fn,
         calls,
         workers,

@@ -22,9 +22,6 @@ and a run killed under one engine can be finished by the other.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing
-import os
 import shutil
 import sys
 from collections.abc import Callable
@@ -36,12 +33,11 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from datatools.dataset import ROW_GROUP_ROWS, Dataset
-from datatools.engines import LOCAL, EngineConfig
+from datatools.engines import LOCAL, EngineConfig, default_workers, pool_completed
 
 ShardFn = Callable[[str, int, dict[str, Any], "tuple[int, int] | None"], pa.Table]
 BatchFn = Callable[[pa.Table], pa.Table]
 PIECE_ROWS = ROW_GROUP_ROWS
-START_METHODS = ("fork", "spawn", "forkserver")
 
 
 @dataclass
@@ -72,10 +68,6 @@ class BatchJob:
     columns: tuple[str, ...]
     make: Callable[[str, dict[str, Any]], BatchFn]
     stateful: bool = False
-
-
-def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def run_column_set(
@@ -157,27 +149,19 @@ def _run_pool(
     start_method: str,
     bar: Any,
 ) -> None:
-    if start_method not in START_METHODS:
-        raise ValueError(f"start_method must be one of {START_METHODS}")
+    """The shards ``todo`` cut into row-group pieces in a process pool; each shard is staged when its pieces are."""
     pieces = [(i, lo, min(lo + PIECE_ROWS, rows[i])) for i in todo for lo in range(0, rows[i], PIECE_ROWS)]
     results: dict[int, dict[int, pa.Table]] = {i: {} for i in todo}
     need = {i: sum(1 for p in pieces if p[0] == i) for i in todo}
-    ctx = multiprocessing.get_context(start_method)
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(pieces)), mp_context=ctx) as pool:
-        futures = {pool.submit(shard_fn, path, i, params, (lo, hi)): (i, lo, hi) for i, lo, hi in pieces}
-        try:
-            for fut in cf.as_completed(futures):
-                i, lo, hi = futures[fut]
-                results[i][lo] = fut.result()
-                bar.update(hi - lo)
-                if len(results[i]) == need[i]:
-                    parts = [results[i][k] for k in sorted(results[i])]
-                    writer.write_shard(i, pa.concat_tables(parts))
-                    del results[i]
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+    calls = [(path, i, params, (lo, hi)) for i, lo, hi in pieces]
+    for k, table in pool_completed(shard_fn, calls, workers, start_method=start_method):
+        i, lo, hi = pieces[k]
+        results[i][lo] = table
+        bar.update(hi - lo)
+        if len(results[i]) == need[i]:
+            parts = [results[i][key] for key in sorted(results[i])]
+            writer.write_shard(i, pa.concat_tables(parts))
+            del results[i]
 
 
 def read_shard_rows(dataset: Dataset, shard: int, columns: list[str], rows: tuple[int, int] | None) -> pa.Table:

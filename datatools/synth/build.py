@@ -33,7 +33,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import asdict
@@ -45,6 +44,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from datatools.atomic import atomic_dir, atomic_write_json
+from datatools.engines import completed_calls
 from datatools.synth.camera import Camera, Exposure
 from datatools.synth.collect import Drive, RoutePlanner, explore, traverse
 from datatools.synth.errors import OutputExistsError, SynthInputError
@@ -277,18 +277,10 @@ def run_synth(
         results: list[dict] = []
         t_drive = time.perf_counter()
         bar = tqdm(total=len(tasks), desc="drives", disable=not show)
-        if workers == 1 or len(tasks) <= 1:
-            for task in tasks:
-                r = _record_drive(task)
-                if r is not None:
-                    results.append(r)
-                bar.update()
-        else:
-            with mp.get_context("fork").Pool(workers) as pool:
-                for r in pool.imap_unordered(_record_drive, tasks, chunksize=4):
-                    if r is not None:
-                        results.append(r)
-                    bar.update()
+        for _, r in completed_calls(_record_drive, [(task,) for task in tasks], workers):
+            if r is not None:
+                results.append(r)
+            bar.update()
         bar.close()
         t_drive = time.perf_counter() - t_drive
         results.sort(key=lambda r: r["traj_id"])

@@ -32,9 +32,9 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from datatools.dataset import Dataset  # noqa: E402
+from datatools.engines import default_workers  # noqa: E402
 from datatools.images import encode_jpeg  # noqa: E402
 from labelers import hsv  # noqa: E402
-from labelers.engine import default_workers  # noqa: E402
 from tests.datatools.recon_files import sample_jpegs  # noqa: E402
 from tests.labelers.helpers import make_dataset  # noqa: E402
 
