@@ -53,3 +53,42 @@ def test_cli_ray_address_needs_engine_ray(tmp_path: Path, capsys: pytest.Capture
     argv = ["label", "hsv", str(ds.path), "--preset", "grass", "--name", "g", "--ray-address", "127.0.0.1:1"]
     assert main(argv) == 1
     assert "--ray-address needs --engine ray" in capsys.readouterr().err
+
+
+def _square_and_report(x: int) -> int:
+    from datatools.engines import report_progress
+
+    report_progress(x)
+    return x * x
+
+
+def _fail_on_three(x: int) -> int:
+    if x == 3:
+        raise ValueError("three")
+    return x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_run_calls_keeps_the_call_order_and_passes_progress_back(workers: int) -> None:
+    from datatools.engines import run_calls
+
+    seen: list[int] = []
+    assert run_calls(_square_and_report, [(x,) for x in range(6)], workers, on_progress=seen.append) == [
+        x * x for x in range(6)
+    ]
+    assert sorted(seen) == list(range(6))  # every unit a worker reported reached the parent
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_run_calls_raises_the_first_error(workers: int) -> None:
+    from datatools.engines import run_calls
+
+    with pytest.raises(ValueError, match="three"):
+        run_calls(_fail_on_three, [(x,) for x in range(5)], workers)
+
+
+def test_pool_refuses_an_unknown_start_method() -> None:
+    from datatools.engines import pool_completed
+
+    with pytest.raises(ValueError, match="start_method"):
+        list(pool_completed(_fail_on_three, [(1,), (2,)], 2, start_method="thread"))
