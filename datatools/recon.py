@@ -119,6 +119,73 @@ def _optional(
     return np.full(shape, fill)
 
 
+def _open(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise InputError(
+            f"not a readable HDF5 file ({str(err).split('(')[0].strip()})",
+            path=path,
+            hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
+        ) from err
+
+
+def _jpegs(raw_images: np.ndarray, path: Path, image_key: str) -> list[bytes]:
+    jpegs: list[bytes] = []
+    for i in range(len(raw_images)):
+        # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
+        b = bytes(raw_images[i])
+        if not images.is_jpeg(b):
+            raise InputError(
+                f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
+                path=path,
+                field=image_key,
+                hint="images must be JPEG; pass --on-error skip to leave this file out",
+            )
+        jpegs.append(b)
+    return jpegs
+
+
+def _read_steps(h5: h5py.File, path: Path, camera: str) -> dict[str, Any]:
+    """Every per-step array of one open RECON file, checked (one row per image), by our names."""
+    index = _index(h5)
+    image_key = CAMERAS[camera]
+    if image_key not in index:
+        raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
+    raw_images = index[image_key][()]
+    n = len(raw_images)
+    if n == 0:
+        raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
+
+    def required(key: str) -> np.ndarray:
+        return _read(index, key, path, n, image_key)
+
+    steps: dict[str, Any] = {
+        "latlong": required("gps/latlong"),
+        "fixed": required("gps/is_fixed").astype(bool),
+        "position": required("jackal/position"),
+        "yaw": required("jackal/yaw").astype(np.float64),
+        "cmd_lin": required("commands/linear_velocity"),
+        "cmd_ang": required("commands/angular_velocity"),
+        "collision": required("collision/any").astype(bool),
+    }
+    if "aligning_times" not in h5.attrs:
+        raise InputError("missing root attribute", path=path, field="aligning_times")
+    steps["stamps"] = step_times(h5.attrs["aligning_times"], n, path)
+    steps["jpegs"] = _jpegs(raw_images, path, image_key)
+    steps["collisions"] = {k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
+    steps["altitude"] = _optional(index, "gps/altitude", n)
+    steps["compass"] = _optional(index, "imu/compass_bearing", n).astype(np.float64)
+    steps["illuminance"] = _optional(index, "android/illuminance", n)
+    steps["odo_lin"] = _optional(index, "jackal/linear_velocity", n)
+    steps["odo_ang"] = _optional(index, "jackal/angular_velocity", n)
+    steps["imu_gyro"] = _optional(index, "imu/angular_velocity", n, width=3)
+    steps["imu_acc"] = _optional(index, "imu/linear_acceleration", n, width=3)
+    steps["lidar"] = _optional(index, "lidar", n, width=360)
+    steps["rollout"] = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
+    return steps
+
+
 def read_trajectory(
     path: str | Path, options: ReconOptions = ReconOptions()
 ) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
@@ -127,96 +194,45 @@ def read_trajectory(
     Also returns the images' digests for the dataset fingerprint (computed here, in the worker).
     """
     path = Path(path)
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as err:
-        raise InputError(
-            f"not a readable HDF5 file ({str(err).split('(')[0].strip()})",
-            path=path,
-            hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
-        ) from err
-    with h5:
-        index = _index(h5)
-        image_key = CAMERAS[options.camera]
-        if image_key not in index:
-            raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
-        raw_images = index[image_key][()]
-        n = len(raw_images)
-        if n == 0:
-            raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
-
-        def required(key: str) -> np.ndarray:
-            return _read(index, key, path, n, image_key)
-
-        latlong = required("gps/latlong")
-        fixed = required("gps/is_fixed").astype(bool)
-        position = required("jackal/position")
-        yaw = required("jackal/yaw").astype(np.float64)
-        cmd_lin = required("commands/linear_velocity")
-        cmd_ang = required("commands/angular_velocity")
-        coll_any = required("collision/any").astype(bool)
-        if "aligning_times" not in h5.attrs:
-            raise InputError("missing root attribute", path=path, field="aligning_times")
-        stamps = step_times(h5.attrs["aligning_times"], n, path)
-        jpegs: list[bytes] = []
-        for i in range(n):
-            # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
-            b = bytes(raw_images[i])
-            if not images.is_jpeg(b):
-                raise InputError(
-                    f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
-                    path=path,
-                    field=image_key,
-                    hint="images must be JPEG; pass --on-error skip to leave this file out",
-                )
-            jpegs.append(b)
-        collisions = {k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
-        altitude = _optional(index, "gps/altitude", n)
-        compass = _optional(index, "imu/compass_bearing", n).astype(np.float64)
-        illuminance = _optional(index, "android/illuminance", n)
-        odo_lin = _optional(index, "jackal/linear_velocity", n)
-        odo_ang = _optional(index, "jackal/angular_velocity", n)
-        imu_gyro = _optional(index, "imu/angular_velocity", n, width=3)
-        imu_acc = _optional(index, "imu/linear_acceleration", n, width=3)
-        lidar = _optional(index, "lidar", n, width=360)
-        rollout = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
-
+    with _open(path) as h5:
+        s = _read_steps(h5, path, options.camera)
+    n = len(s["jpegs"])
+    fixed, latlong = s["fixed"], s["latlong"]
     lat = np.where(fixed, latlong[:, 0], np.nan).astype(np.float64)
     lon = np.where(fixed, latlong[:, 1], np.nan).astype(np.float64)
-    x = position[:, 0].astype(np.float64)
-    y = position[:, 1].astype(np.float64)
+    x = s["position"][:, 0].astype(np.float64)
+    y = s["position"][:, 1].astype(np.float64)
     # RECON's compass bearing is clockwise from north (radians); ENU heading is counter-clockwise from east.
-    compass_enu = np.pi / 2 - compass
-    world = trajectory_world_frame(stamps, lat, lon, x, y, yaw, compass_enu, options.world_frame)
-    traj_id = path.stem
+    compass_enu = np.pi / 2 - s["compass"]
+    world = trajectory_world_frame(s["stamps"], lat, lon, x, y, s["yaw"], compass_enu, options.world_frame)
     columns: dict[str, pa.Array] = {
-        "traj_id": pa.array([traj_id] * n, pa.string()),
+        "traj_id": pa.array([path.stem] * n, pa.string()),
         "step": pa.array(np.arange(n, dtype=np.int32)),
-        "timestamp": pa.array(stamps, pa.float64()),
-        "image": pa.array(jpegs, pa.binary()),
+        "timestamp": pa.array(s["stamps"], pa.float64()),
+        "image": pa.array(s["jpegs"], pa.binary()),
         "lat": pa.array(lat),
         "lon": pa.array(lon),
         "x": pa.array(x),
         "y": pa.array(y),
-        "yaw": pa.array(yaw),
-        "linear_velocity": pa.array(cmd_lin.astype(np.float32)),
-        "angular_velocity": pa.array(cmd_ang.astype(np.float32)),
-        "collision": pa.array(coll_any),
+        "yaw": pa.array(s["yaw"]),
+        "linear_velocity": pa.array(s["cmd_lin"].astype(np.float32)),
+        "angular_velocity": pa.array(s["cmd_ang"].astype(np.float32)),
+        "collision": pa.array(s["collision"]),
         **world_columns(world),
-        "gps_altitude": pa.array(altitude.astype(np.float64)),
+        "gps_altitude": pa.array(s["altitude"].astype(np.float64)),
         "gps_is_fixed": pa.array(fixed),
-        "compass_bearing": pa.array(compass),
-        "illuminance": pa.array(illuminance.astype(np.float32)),
-        **{f"collision_{k}": pa.array(v) for k, v in collisions.items()},
-        "odom_linear_velocity": pa.array(odo_lin.astype(np.float32)),
-        "odom_angular_velocity": pa.array(odo_ang.astype(np.float32)),
-        "imu_angular_velocity": fixed_list_array(imu_gyro, 3),
-        "imu_linear_acceleration": fixed_list_array(imu_acc, 3),
-        "lidar": fixed_list_array(lidar, 360),
+        "compass_bearing": pa.array(s["compass"]),
+        "illuminance": pa.array(s["illuminance"].astype(np.float32)),
+        **{f"collision_{k}": pa.array(v) for k, v in s["collisions"].items()},
+        "odom_linear_velocity": pa.array(s["odo_lin"].astype(np.float32)),
+        "odom_angular_velocity": pa.array(s["odo_ang"].astype(np.float32)),
+        "imu_angular_velocity": fixed_list_array(s["imu_gyro"], 3),
+        "imu_linear_acceleration": fixed_list_array(s["imu_acc"], 3),
+        "lidar": fixed_list_array(s["lidar"], 360),
         "source_file": pa.array([path.name] * n, pa.string()),
-        "rollout_number": pa.array(np.full(n, rollout, np.int32)),
+        "rollout_number": pa.array(np.full(n, s["rollout"], np.int32)),
     }
-    return pa.table(columns), world.summary, image_digests(jpegs)
+    return pa.table(columns), world.summary, image_digests(s["jpegs"])
 
 
 RUN_BYTES = 64 * 2**20
