@@ -1,6 +1,6 @@
 """Which engine runs a bulk job: the local process pool (default) or a Ray cluster (``--engine ray``).
 
-Every process pool of the toolkit runs through :func:`completed_calls` / :func:`run_calls`: module-level
+Every process pool of the toolkit runs through :func:`completed_calls` (or :func:`run_calls`): module-level
 functions over a list of calls, the first error raised at once (the rest cancelled), and progress
 reported from the workers with :func:`report_progress`.
 
@@ -241,7 +241,7 @@ def _drain(queue: Any, on_progress: Callable[[int], None] | None) -> None:
         on_progress(queue.get())
 
 
-def pool_completed(
+def completed_calls(
     fn: Callable[..., Any],
     calls: Sequence[tuple[Any, ...]],
     workers: int,
@@ -251,20 +251,27 @@ def pool_completed(
     initargs: tuple[Any, ...] = (),
     on_progress: Callable[[int], None] | None = None,
 ) -> Iterator[tuple[int, Any]]:
-    """``(i, fn(*calls[i]))`` as each call finishes in a pool of ``workers`` processes.
+    """``(i, fn(*calls[i]))`` as each call finishes, in a pool of ``workers`` processes; inline and in order
+    when ``workers`` is 1 or there is one call (``initializer`` then runs in this process).
 
     ``fn`` and ``initializer`` must be module-level (picklable). The first error is raised as soon as its
-    call finishes and the calls not started are cancelled. Units a worker passes to
-    :func:`report_progress` reach ``on_progress`` in this process. ``fork`` starts in milliseconds
-    (numpy, OpenCV and Arrow are fork-safe); use ``spawn`` for work that uses torch, whose thread pools
-    do not survive a fork.
+    call finishes and the calls not started are cancelled. Units passed to :func:`report_progress` reach
+    ``on_progress`` in this process. ``fork`` starts in milliseconds (numpy, OpenCV and Arrow are
+    fork-safe); use ``spawn`` for work that uses torch, whose thread pools do not survive a fork.
     """
     if start_method not in START_METHODS:
         raise ValueError(f"start_method must be one of {START_METHODS}")
+    if workers <= 1 or len(calls) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
+        with progress_to(on_progress):
+            for i, call in enumerate(calls):
+                yield i, fn(*call)
+        return
     ctx = mp.get_context(start_method)
     queue = ctx.Queue() if on_progress is not None else None
     with cf.ProcessPoolExecutor(
-        max_workers=max(1, min(workers, len(calls))),
+        max_workers=min(workers, len(calls)),
         mp_context=ctx,
         initializer=_start_worker,
         initargs=(queue, initializer, initargs),
@@ -284,56 +291,9 @@ def pool_completed(
             raise
 
 
-def completed_calls(
-    fn: Callable[..., Any],
-    calls: Sequence[tuple[Any, ...]],
-    workers: int,
-    *,
-    start_method: str = "fork",
-    initializer: Callable[..., None] | None = None,
-    initargs: tuple[Any, ...] = (),
-    on_progress: Callable[[int], None] | None = None,
-) -> Iterator[tuple[int, Any]]:
-    """``(i, fn(*calls[i]))`` as each call finishes: inline, in order, when ``workers`` is 1 or there is one
-    call (``initializer`` then runs in this process), else in a pool (:func:`pool_completed`)."""
-    if workers <= 1 or len(calls) <= 1:
-        if initializer is not None:
-            initializer(*initargs)
-        with progress_to(on_progress):
-            for i, call in enumerate(calls):
-                yield i, fn(*call)
-        return
-    yield from pool_completed(
-        fn,
-        calls,
-        workers,
-        start_method=start_method,
-        initializer=initializer,
-        initargs=initargs,
-        on_progress=on_progress,
-    )
-
-
-def run_calls(
-    fn: Callable[..., Any],
-    calls: Sequence[tuple[Any, ...]],
-    workers: int,
-    *,
-    start_method: str = "fork",
-    initializer: Callable[..., None] | None = None,
-    initargs: tuple[Any, ...] = (),
-    on_progress: Callable[[int], None] | None = None,
-) -> list[Any]:
-    """``fn(*call)`` for each call, results in call order (:func:`completed_calls`)."""
+def run_calls(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, **options: Any) -> list[Any]:
+    """``fn(*call)`` for each call, results in call order; ``options`` as :func:`completed_calls` takes them."""
     results: list[Any] = [None] * len(calls)
-    for i, result in completed_calls(
-        fn,
-        calls,
-        workers,
-        start_method=start_method,
-        initializer=initializer,
-        initargs=initargs,
-        on_progress=on_progress,
-    ):
+    for i, result in completed_calls(fn, calls, workers, **options):
         results[i] = result
     return results

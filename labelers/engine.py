@@ -33,7 +33,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from datatools.dataset import ROW_GROUP_ROWS, Dataset
-from datatools.engines import LOCAL, EngineConfig, default_workers, pool_completed
+from datatools.engines import LOCAL, EngineConfig, completed_calls, default_workers
 
 ShardFn = Callable[[str, int, dict[str, Any], "tuple[int, int] | None"], pa.Table]
 BatchFn = Callable[[pa.Table], pa.Table]
@@ -154,7 +154,7 @@ def _run_pool(
     results: dict[int, dict[int, pa.Table]] = {i: {} for i in todo}
     need = {i: sum(1 for p in pieces if p[0] == i) for i in todo}
     calls = [(path, i, params, (lo, hi)) for i, lo, hi in pieces]
-    for k, table in pool_completed(shard_fn, calls, workers, start_method=start_method):
+    for k, table in completed_calls(shard_fn, calls, workers, start_method=start_method):
         i, lo, hi = pieces[k]
         results[i][lo] = table
         bar.update(hi - lo)

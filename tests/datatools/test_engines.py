@@ -88,7 +88,7 @@ def test_run_calls_raises_the_first_error(workers: int) -> None:
 
 
 def test_pool_refuses_an_unknown_start_method() -> None:
-    from datatools.engines import pool_completed
+    from datatools.engines import completed_calls
 
     with pytest.raises(ValueError, match="start_method"):
-        list(pool_completed(_fail_on_three, [(1,), (2,)], 2, start_method="thread"))
+        list(completed_calls(_fail_on_three, [(1,), (2,)], 2, start_method="thread"))
