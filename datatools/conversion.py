@@ -42,10 +42,15 @@ Item = TypeVar("Item")
 class Source(Protocol[Item]):
     """One input format of ``revind convert``, as the shared driver sees it (see the module docstring)."""
 
-    kind: str
-    """The converter's name: the progress bar reads ``convert <kind>``."""
-    unit: str
-    """What one item is called on the progress bar."""
+    @property
+    def kind(self) -> str:
+        """The converter's name: the progress bar reads ``convert <kind>``."""
+        ...
+
+    @property
+    def unit(self) -> str:
+        """What one item is called on the progress bar."""
+        ...
 
     def items(self) -> Sequence[Item]:
         """The items, in dataset order."""

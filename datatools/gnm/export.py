@@ -607,7 +607,7 @@ def export_gnm(
                 config.jpeg_quality,
                 ds.meta.name,
                 ds.fingerprint,
-                plan.where and plan.where.text,
+                plan.where.text if plan.where is not None else None,
                 tuple(c for c in OPTIONAL_COLUMNS if c in ds.columns()),
             )
             bar = tqdm(total=plan.frames, unit="frame", desc="export gnm", disable=not progress)
