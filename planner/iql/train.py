@@ -32,7 +32,9 @@ from tqdm import tqdm
 
 from datatools.atomic import atomic_npy, atomic_write_bytes
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
 from datatools.threads import keeps_torch_threads
+from labelers.rewards import load_reward
 from planner.iql.config import IQLConfig
 from planner.iql.errors import TrainingInputError
 from planner.iql.frames_cache import cache_dir, frames_for
@@ -49,7 +51,7 @@ from planner.iql.run import (
     save_checkpoint,
     write_run_meta,
 )
-from planner.iql.sampler import DISTANCE_HEAD, GoalSampler, RelabelledBatch, TrajectoryData, random_crop
+from planner.iql.sampler import GoalSampler, RelabelledBatch, TrajectoryData, random_crop
 
 
 @dataclass
@@ -350,15 +352,14 @@ def read_rewards(dataset: Dataset, names: Sequence[str]) -> tuple[dict[str, np.n
         raise TrainingInputError(f"reward names repeat: {list(names)}", field="reward")
     rewards, specs = {}, {}
     for name in names:
-        if name == DISTANCE_HEAD:
+        if name == DISTANCE:
             raise TrainingInputError(
-                f"{DISTANCE_HEAD!r} is the built-in head (reward -1 per step) of every run",
+                f"{DISTANCE!r} is the built-in head (reward -1 per step) of every run",
                 field="reward",
                 hint="name the reward set otherwise",
             )
-        meta = dataset.column_set("rewards", name).meta
-        values = dataset.read_column_set("rewards", name, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
-        values = np.asarray(values, dtype=np.float32)
+        reward = load_reward(dataset, name)
+        values, meta = reward.values, reward.meta
         if not np.all(np.isfinite(values)) or not np.all(values < 0):
             raise TrainingInputError(
                 "rewards must be finite and strictly negative",
