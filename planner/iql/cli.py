@@ -68,25 +68,19 @@ def _configure_eval_values(e: argparse.ArgumentParser) -> None:
         metavar="HEAD=REWARD",
         help="oracle reward (distance, grass, sunny) of a head; default: heads named like one",
     )
-    e.add_argument("--goals", type=int, default=40)
-    e.add_argument("--starts-per-goal", type=int, default=60)
-    e.add_argument("--min-rho", type=float, default=1.0)
-    e.add_argument("--max-rho", type=float, default=None, help="default: the run's 99th percentile training rho")
-    e.add_argument(
-        "--detour-pairs", type=int, default=300, help="size of the set of pairs whose true path detours (>= 1.3x)"
-    )
-    e.add_argument("--detour-goals", type=int, default=4000, help="at most this many goals searched for them")
-    e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true")
+    from planner.iql.evaluate import ValueEvalConfig
+
+    add_config_flags(e, ValueEvalConfig, title="pairs")
     e.set_defaults(func=_eval_values)
 
 
 def config_from_args(args: argparse.Namespace) -> IQLConfig:
     """The preset (or, with --resume, the run's stored config) with the flags given on top."""
     if args.resume:
-        from planner.iql.run import read_run_meta
+        from planner.iql.run import RunDir
 
-        config = IQLConfig.from_json(read_run_meta(args.output)["config"])
+        config = RunDir(args.output).meta.config
     else:
         config = preset(args.preset)
     return commandline.config_from_args(IQLConfig, args, base=config)
@@ -100,9 +94,9 @@ def _train(args: argparse.Namespace) -> int:
     method = args.method
     if args.resume:
         from planner.iql.errors import RunError
-        from planner.iql.run import read_run_meta
+        from planner.iql.run import RunDir
 
-        stored = read_run_meta(args.output)["method"]
+        stored = RunDir(args.output).meta.method
         if method is not None and method != stored:
             raise RunError(
                 f"is a {stored} run, not {method}",
@@ -153,7 +147,7 @@ def _eval_values(args: argparse.Namespace) -> int:
     import json
 
     from datatools.dataset import Dataset
-    from planner.iql.evaluate import evaluate_values, format_report
+    from planner.iql.evaluate import ValueEvalConfig, evaluate_values, format_report
     from planner.iql.run import load_run
 
     rewards = None
@@ -164,13 +158,7 @@ def _eval_values(args: argparse.Namespace) -> int:
         Dataset(args.dataset),
         args.synth,
         rewards,
-        goals=args.goals,
-        starts_per_goal=args.starts_per_goal,
-        min_rho=args.min_rho,
-        max_rho=args.max_rho,
-        detour_pairs=args.detour_pairs,
-        detour_goals=args.detour_goals,
-        seed=args.seed,
+        commandline.config_from_args(ValueEvalConfig, args),
         progress=not args.json and sys.stderr.isatty(),
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))
