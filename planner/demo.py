@@ -216,15 +216,13 @@ def _run_status(run_dir: Path) -> str | None:
 def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     from datatools.synth.world import World
     from planner.graph.model import DISTANCE_GRAPH
-    from planner.graph.search import Planner, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.provenance import graph_node_truth
+    from planner.graph.search import Planner
     from planner.navigation.episodes import connected_pairs, planned_route_truth
-    from planner.viz import graph_synth_source, true_node_positions
 
-    graph = load_graph(graph_dir)
-    planner = Planner(graph, load_model_for(graph))
-    synth = graph_synth_source(graph)
-    node_xy = true_node_positions(graph, synth) if synth is not None else None
+    planner = Planner.from_graph_dir(graph_dir)
+    graph = planner.graph
+    node_xy = graph_node_truth(graph)
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
     rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
@@ -236,17 +234,16 @@ def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> l
     """Closed-loop episodes (``revind navigate``'s) on a few connected pairs, the same under every reward."""
     from datatools.synth.world import World
     from planner.graph.model import DISTANCE_GRAPH
-    from planner.graph.search import Planner, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.search import Planner
     from planner.navigation.cli import run_episodes
     from planner.navigation.episodes import connected_pairs
 
-    graph = load_graph(graph_dir)
-    model = load_model_for(graph)
+    planner = Planner.from_graph_dir(graph_dir)
+    graph, model = planner.graph, planner.model
     rewards = [DISTANCE_GRAPH] + [r for r in graph.rewards if r != DISTANCE_GRAPH]
     rng = np.random.default_rng(settings.seed + 1)
     pairs = connected_pairs(graph, rewards, settings.closed_loop_pairs, rng, settings.closed_loop_bins)
-    return run_episodes(Planner(graph, model), model, World.load(world_file), pairs, rewards, seed=settings.seed)
+    return run_episodes(planner, model, World.load(world_file), pairs, rewards, seed=settings.seed)
 
 
 def closed_loop_table(episodes: list[dict[str, Any]]) -> dict[str, Any]:

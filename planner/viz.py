@@ -52,6 +52,8 @@ from datatools.viz import (
     web_viewer_url,
 )
 from planner.graph.errors import QueryError
+from planner.graph.plan import DEFAULT_MAX_JOIN_M
+from planner.graph.provenance import find_world_file, graph_synth_source, true_node_positions
 from planner.graph.search import Planner, SearchConfig
 from planner.graph.storage import Graph, load_graph
 
@@ -159,7 +161,11 @@ def routes_table(routes: Sequence[RouteSummary]) -> str:
 
 
 def plan_routes(
-    graph: Graph, plans: Sequence[tuple[LatLon, LatLon]], rewards: Sequence[str], *, max_join_m: float = 50.0
+    graph: Graph,
+    plans: Sequence[tuple[LatLon, LatLon]],
+    rewards: Sequence[str],
+    *,
+    max_join_m: float = DEFAULT_MAX_JOIN_M,
 ) -> list[RouteSummary]:
     """Routes for every (start, goal) pair under every reward (GPS joins, no images); an unanswerable
     query becomes a summary with ``error`` set rather than an exception, so the other routes still show."""
@@ -436,59 +442,6 @@ def reward_label(key: str, reward: str, keys: Sequence[str]) -> str:
     return reward if len(keys) == 1 else f"{key} {reward}"
 
 
-def graph_synth_source(graph: Graph) -> Any:
-    """The ``revind synth`` output a graph's dataset (graph.json ``dataset.path``) was converted from, or None."""
-    from datatools.dataset import META_FILE, Dataset
-    from datatools.viz import find_synth_source
-
-    ds_path = (graph.meta.get("dataset") or {}).get("path")
-    if not ds_path or not (Path(ds_path) / META_FILE).is_file():
-        return None
-    return find_synth_source(Dataset(ds_path))
-
-
-def true_node_positions(graph: Graph, synth: Any) -> np.ndarray | None:
-    """(N, 2) true world metres of each node's frame from the synth ground truth (NaN where missing)."""
-    import pyarrow.parquet as pq
-
-    path = synth.ground_truth
-    if not path.is_file() or not {"traj_id", "step", "x", "y"} <= set(pq.read_schema(path).names):
-        return None
-    gt = pq.read_table(path, columns=["traj_id", "step", "x", "y"])
-    index = {
-        (t, int(k)): i
-        for i, (t, k) in enumerate(zip(gt.column("traj_id").to_pylist(), gt.column("step").to_pylist(), strict=True))
-    }
-    rows = np.array(
-        [
-            index.get((t, int(k)), -1)
-            for t, k in zip(
-                graph.nodes.column("traj_id").to_pylist(), graph.nodes.column("step").to_pylist(), strict=True
-            )
-        ],
-        dtype=np.int64,
-    )
-    xy = np.column_stack([gt.column("x").to_numpy(), gt.column("y").to_numpy()]).astype(np.float64)
-    out = np.where((rows >= 0)[:, None], xy[np.maximum(rows, 0)], np.nan)
-    return out if np.isfinite(out).any() else None
-
-
-def find_world_file(graph: Graph, synth: Any = None) -> Path | None:
-    """The synthetic world a graph was built in: through graph.json's dataset, the synth output it was
-    converted from, and the world most of the graph's nodes were recorded in. None for other graphs."""
-    from collections import Counter
-
-    synth = synth if synth is not None else graph_synth_source(graph)
-    if synth is None:
-        return None
-    files = synth.world_files()
-    counts = Counter(files[t] for t in graph.nodes.column("traj_id").to_pylist() if t in files)
-    if not counts:
-        return None
-    path = counts.most_common(1)[0][0]
-    return path if path.is_file() else None
-
-
 def _load_world(world: Any) -> Any:
     if hasattr(world, "terrain"):
         return world
@@ -536,7 +489,7 @@ def log_graphs(
     plans: Sequence[tuple[LatLon, LatLon]] = (),
     rewards: Sequence[str] | None = None,
     world: Any | str | Path | None = "auto",
-    max_join_m: float = 50.0,
+    max_join_m: float = DEFAULT_MAX_JOIN_M,
     overwrite: bool = False,
 ) -> GraphRecordingSummary:
     """Write a recording of graph directories, with the routes of ``plans`` (start, goal lat/lon pairs)
@@ -625,7 +578,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "--world", default="auto", metavar="WORLD.npz|auto|none",
         help="synthetic world for the overhead map and true fractions (default auto: the graph's own, if synthetic)",
     )  # fmt: skip
-    gr.add_argument("--max-join", type=float, default=50.0, help="metres an endpoint may be from the graph")
+    gr.add_argument(
+        "--max-join", type=float, default=DEFAULT_MAX_JOIN_M, help="metres an endpoint may be from the graph"
+    )
     _viewer_arguments(gr)
     gr.set_defaults(func=_viz_graph)
 

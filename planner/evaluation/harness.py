@@ -385,31 +385,14 @@ def evaluate(
     (default: the IQL run's dataset path; it must be the same frames). ``stop_after``: end after that many new
     episodes, as a kill would (the log keeps them; the next call goes on).
     """
-    from tqdm import tqdm
-
-    from planner.graph.search import Planner, load_model_for
-    from planner.graph.storage import load_graph
-    from planner.iql.run import load_run
-    from planner.navigation.synth_env import load_world
-
     say = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(out)
-    unknown = [m for m in settings.methods if m not in METHODS]
-    if unknown:
-        raise EvaluationError(f"unknown method {unknown[0]!r}", field="--method", hint=f"one of {', '.join(METHODS)}")
-    if not sites:
-        raise EvaluationError("no site given", field="--graph", hint="pass --from DEMO_DIR or --graph G --world W")
+    _check_request(settings, sites)
     out.mkdir(parents=True, exist_ok=True)
     manifest = manifest_for(settings, sites)
     resumed = check_manifest(out, manifest)
-    graphs = [load_graph(s.graph) for s in sites]
-    for g, s in zip(graphs, sites, strict=True):
-        missing = [r for r in settings.rewards if r not in g.rewards]
-        if missing:
-            raise EvaluationError(
-                f"the graph has no {missing[0]!r} reward (have: {', '.join(g.rewards)})", path=s.graph, field="--reward"
-            )
-    iql = [load_run(iql_run_dir) if iql_run_dir is not None else load_model_for(g) for g in graphs]
+    planners = load_site_planners(sites, settings, iql_run_dir)
+    iql = [p.model for p in planners]
     runs = ensure_baselines(
         out, settings, iql[0], dict(baseline_runs or {}), progress, say, Path(train_dataset) if train_dataset else None
     )
@@ -417,30 +400,92 @@ def evaluate(
         atomic_write_json(
             out / "evaluation.json", {**manifest, "runs": {k: str(Path(v).resolve()) for k, v in runs.items()}}
         )
+    models = load_models(iql, runs)
+    episodes = EpisodeLog(out / "episodes.jsonl")
+    if episodes.dropped_tail:
+        say(f"dropped a torn last line ({episodes.dropped_tail} bytes) of {episodes.path}: that episode reruns")
+    worlds, site_pair_lists, todo = pending_episodes(out, sites, planners, settings, episodes)
+    total = len(episodes) + len(todo)
+    render = _render_size(sites[0].world)
+    drive_pending(todo, planners, models, worlds, settings, episodes, render, progress, stop_after)
+    return write_report(out, episodes, settings, total, worlds, site_pair_lists, record)
+
+
+def _check_request(settings: EvalSettings, sites: list[Site]) -> None:
+    unknown = [m for m in settings.methods if m not in METHODS]
+    if unknown:
+        raise EvaluationError(f"unknown method {unknown[0]!r}", field="--method", hint=f"one of {', '.join(METHODS)}")
+    if not sites:
+        raise EvaluationError("no site given", field="--graph", hint="pass --from DEMO_DIR or --graph G --world W")
+
+
+def load_site_planners(sites: list[Site], settings: EvalSettings, iql_run_dir: str | Path | None) -> list[Any]:
+    """A planner per site, each graph checked for the rewards first, then given ``iql_run_dir`` or its own run."""
+    from planner.graph.provenance import load_model_for
+    from planner.graph.search import Planner
+    from planner.iql.run import load_run
+
+    planners = [Planner.from_graph_dir(s.graph, load_run=False) for s in sites]
+    for planner, s in zip(planners, sites, strict=True):
+        g = planner.graph
+        missing = [r for r in settings.rewards if r not in g.rewards]
+        if missing:
+            raise EvaluationError(
+                f"the graph has no {missing[0]!r} reward (have: {', '.join(g.rewards)})", path=s.graph, field="--reward"
+            )
+    for planner in planners:
+        planner.model = load_run(iql_run_dir) if iql_run_dir is not None else load_model_for(planner.graph)
+    return planners
+
+
+def load_models(iql: list[Any], runs: dict[str, Path]) -> Models:
+    """The IQL runs per site and the baseline runs (``bc``, ``fbc:<reward>``), loaded."""
+    from planner.iql.run import load_run
+
     models = Models(iql=iql, bc=load_run(runs["bc"]) if "bc" in runs else None)
     for key, path in runs.items():
         if key.startswith("fbc:"):
             models.fbc[key.split(":", 1)[1]] = load_run(path)
+    return models
 
-    episodes = EpisodeLog(out / "episodes.jsonl")
-    if episodes.dropped_tail:
-        say(f"dropped a torn last line ({episodes.dropped_tail} bytes) of {episodes.path}: that episode reruns")
+
+def pending_episodes(
+    out: Path, sites: list[Site], planners: list[Any], settings: EvalSettings, episodes: EpisodeLog
+) -> tuple[list[Any], list[list[dict[str, Any]]], list[tuple[int, str, str, dict[str, Any]]]]:
+    """Per site its world and pairs, and the (site, method, reward, pair) episodes not yet in the log."""
+    from planner.navigation.synth_env import load_world
+
     combos = episodes_for(list(settings.methods), list(settings.rewards))
     todo: list[tuple[int, str, str, dict[str, Any]]] = []
     site_pair_lists = []
     worlds: list[Any] = []
-    for i, (site, graph) in enumerate(zip(sites, graphs, strict=True)):
+    for i, (site, planner) in enumerate(zip(sites, planners, strict=True)):
         world = load_world(site.world)
         worlds.append(world)
-        pairs = site_pairs(out, graph, world, settings, i)
+        pairs = site_pairs(out, planner.graph, world, settings, i)
         site_pair_lists.append(pairs)
         for method, reward in combos:
             for pair in pairs:
                 if episode_key(i, method, reward, int(pair["pair"])) not in episodes:
                     todo.append((i, method, reward, pair))
+    return worlds, site_pair_lists, todo
+
+
+def drive_pending(
+    todo: list[tuple[int, str, str, dict[str, Any]]],
+    planners: list[Any],
+    models: Models,
+    worlds: list[Any],
+    settings: EvalSettings,
+    episodes: EpisodeLog,
+    render: tuple[int, int],
+    progress: bool,
+    stop_after: int | None,
+) -> None:
+    """Drive the pending episodes in order, appending each record to the log as it finishes."""
+    from tqdm import tqdm
+
     total = len(episodes) + len(todo)
-    planners = [Planner(g, m) for g, m in zip(graphs, iql, strict=True)]
-    render = _render_size(sites[0].world)
     bar = tqdm(total=total, initial=len(episodes), desc="episodes", unit="ep", disable=not progress)
     done_now = 0
     try:
@@ -449,12 +494,25 @@ def evaluate(
                 break
             bar.set_postfix_str(f"{method} / {reward} / {pair['bin']}", refresh=False)
             policy = models.policy(METHODS[method].policy, reward, i)
-            rec = drive_episode(planners[i], iql[i], policy, method, reward, worlds[i], pair, settings, i, render)
+            planner = planners[i]
+            rec = drive_episode(planner, planner.model, policy, method, reward, worlds[i], pair, settings, i, render)
             episodes.append(rec)
             done_now += 1
             bar.update(1)
     finally:
         bar.close()
+
+
+def write_report(
+    out: Path,
+    episodes: EpisodeLog,
+    settings: EvalSettings,
+    total: int,
+    worlds: list[Any],
+    site_pair_lists: list[list[dict[str, Any]]],
+    record: bool,
+) -> dict[str, Any]:
+    """Tables 1-3 of the episodes so far into tables.json and tables.md; the recording once complete."""
     rep = report(list(episodes.values()), list(settings.rewards))
     rep["complete"] = len(episodes) == total
     rep["episodes_expected"] = total

@@ -10,6 +10,7 @@ from typing import Any
 
 from datatools.threads import keeps_torch_threads
 from planner.graph.errors import GraphError, QueryError
+from planner.graph.plan import DEFAULT_MAX_JOIN_M
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +47,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     plan.add_argument("--reward", default=None, help="which reward's graph (default: the first)")
     plan.add_argument("--heading", type=float, default=None, help="start heading, ENU radians (with --image)")
     plan.add_argument("--image", default=None, metavar="FILE", help="start camera image (JPEG): join by V")
-    plan.add_argument("--max-join", type=float, default=50.0, help="metres an endpoint may be from the graph")
+    plan.add_argument(
+        "--max-join", type=float, default=DEFAULT_MAX_JOIN_M, help="metres an endpoint may be from the graph"
+    )
     plan.add_argument("--json", action="store_true")
     plan.set_defaults(func=_plan)
 
@@ -90,7 +93,7 @@ def _k_min(items: list[str]) -> dict[str, float]:
 def _graph_build(args: argparse.Namespace) -> int:
     from datatools.dataset import Dataset
     from planner.graph.build import GraphConfig, build_from_dataset
-    from planner.graph.storage import write_graph
+    from planner.graph.storage import DatasetLink, RunLink, write_graph
 
     output = Path(args.output)
     if output.exists() and not args.overwrite:
@@ -116,8 +119,8 @@ def _graph_build(args: argparse.Namespace) -> int:
         result,
         output,
         origin=dataset.origin,
-        run_info=run_info(model, args.run),
-        dataset_info={"path": str(Path(args.dataset).resolve()), "fingerprint": dataset.fingerprint},
+        run=RunLink.of(model, args.run),
+        dataset=DatasetLink(path=str(Path(args.dataset).resolve()), fingerprint=dataset.fingerprint),
         overwrite=args.overwrite,
     )
     summary = {"output": str(output), **result.stats}
@@ -147,31 +150,18 @@ def load_run_dir(path: str | Path) -> Any:
     return load_run(path)
 
 
-def run_info(model: Any, path: str | Path) -> dict[str, Any]:
-    return {
-        "path": str(Path(path).resolve()),
-        "fingerprint": model.fingerprint,
-        "dataset_fingerprint": model.dataset_fingerprint,
-        "reward_names": list(model.reward_names),
-        "gamma": float(model.gamma),
-        "max_training_rho": float(model.max_training_rho),
-    }
-
-
 def _plan(args: argparse.Namespace) -> int:
-    from planner.graph.search import Planner, SearchConfig, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.provenance import load_model_for
+    from planner.graph.search import Planner, SearchConfig
 
-    graph = load_graph(args.graph)
+    planner = Planner.from_graph_dir(args.graph, load_run=False, config=SearchConfig(max_join_m=args.max_join))
     image = None
-    model = None
     if args.image is not None:
         path = Path(args.image)
         if not path.is_file():
             raise QueryError("no such file", path=path, field="--image")
         image = path.read_bytes()
-        model = load_model_for(graph)
-    planner = Planner(graph, model, SearchConfig(max_join_m=args.max_join))
+        planner.model = load_model_for(planner.graph)
     plan = planner.plan(args.start, args.goal, reward=args.reward, heading=args.heading, image=image)
     print(json.dumps(plan.to_json(), indent=2) if args.json else plan.describe())
     return 0

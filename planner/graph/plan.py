@@ -5,6 +5,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+DEFAULT_MAX_JOIN_M = 50.0
+"""A start or goal farther than this from every node is refused (it is off the map)."""
+
 
 @dataclass
 class Waypoint:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Collection
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,15 +19,16 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from planner.geometry import relative_goal
-from planner.graph.errors import GraphError, NoRouteError, QueryError
+from planner.graph.errors import NoRouteError, QueryError
 from planner.graph.model import DISTANCE_GRAPH, ValueModel, edge_costs
-from planner.graph.plan import Join, Plan, Waypoint
-from planner.graph.storage import Graph, RewardGraph
+from planner.graph.plan import DEFAULT_MAX_JOIN_M, Join, Plan, Waypoint
+from planner.graph.provenance import load_model_for
+from planner.graph.storage import Graph, RewardGraph, load_graph
 
 
 @dataclass
 class SearchConfig:
-    max_join_m: float = 50.0
+    max_join_m: float = DEFAULT_MAX_JOIN_M
     """A start or goal farther than this from every node is refused (it is off the map)."""
 
 
@@ -83,6 +85,23 @@ class Planner:
         self.config = config or SearchConfig()
         _ = graph.tree  # build the spatial index once, not on the first query
 
+    @classmethod
+    def from_graph_dir(
+        cls,
+        path: str | Path,
+        *,
+        model: ValueModel | None = None,
+        load_run: bool = True,
+        config: SearchConfig | None = None,
+        features: bool = False,
+    ) -> Planner:
+        """A planner on ``GRAPH_DIR``: the graph, and ``model`` or else (with ``load_run``) the run it was
+        built with (:func:`load_model_for`); without either, GPS-only plans."""
+        graph = load_graph(path, features=features)
+        if model is None and load_run:
+            model = load_model_for(graph)
+        return cls(graph, model, config)
+
     # -- joining
     def nearest(self, east: float, north: float, what: str) -> tuple[int, float]:
         dist, node = self.graph.tree.query([east, north])
@@ -105,8 +124,8 @@ class Planner:
                 field="start.image",
                 hint="send the start without an image (it snaps to the nearest node) or load the run",
             )
-        th = self.graph.meta["thresholds"]
-        near = np.asarray(self.graph.tree.query_ball_point([east, north], th["radius_m"]), dtype=np.int64)
+        th = self.graph.meta.thresholds
+        near = np.asarray(self.graph.tree.query_ball_point([east, north], th.radius_m), dtype=np.int64)
         if near.size == 0:
             return near, np.zeros(0), np.zeros(0)
         if isinstance(image, bytes | bytearray):
@@ -120,14 +139,14 @@ class Planner:
         goals = relative_goal(east, north, heading, self.graph.east[near], self.graph.north[near])
         rep = np.repeat(feats, len(near), axis=0)
         d = np.asarray(model.steps(rep, goals), dtype=np.float64)
-        ok = d < th["tau_steps"]
+        ok = d < th.tau_steps
         near, d, goals, rep = near[ok], d[ok], goals[ok], rep[ok]
         if near.size == 0:
             return near, d, d
         v_dist = model.distance_value(rep, goals)
         v_r = None if reward == DISTANCE_GRAPH else model.value(rep, goals, reward)
-        k_min = float(self.graph.meta["k_min"][reward])
-        return near, edge_costs(d, v_r, v_dist, k_min, self.graph.meta["edge_cost"]), d
+        k_min = float(self.graph.meta.k_min[reward])
+        return near, edge_costs(d, v_r, v_dist, k_min, self.graph.meta.edge_cost), d
 
     # -- the query
     def plan(
@@ -228,30 +247,9 @@ class Planner:
             edge_kinds=kinds,
             total_cost=float(total),
             predicted_utility=-float(total),
-            edge_cost_mode=str(g.meta.get("edge_cost")),
+            edge_cost_mode=g.meta.edge_cost,
             start=start,
             goal=goal,
             origin=g.origin,
             length_m=length,
         )
-
-
-def load_model_for(graph: Graph) -> ValueModel:
-    """The trained run a graph was built with (``graph.json`` run.path), checked by fingerprint."""
-    run = graph.meta.get("run", {})
-    path = run.get("path")
-    if not path:
-        raise GraphError("graph.json names no run", path=graph.path, field="run.path")
-    try:
-        from planner.iql.run import load_run
-    except ImportError as err:
-        raise GraphError("the IQL package is not available", field="run", hint="install revind fully") from err
-    model = load_run(path)
-    if run.get("fingerprint") and model.fingerprint != run["fingerprint"]:
-        raise GraphError(
-            "the run changed since the graph was built (fingerprint differs)",
-            path=path,
-            field="run.fingerprint",
-            hint="rebuild the graph with `revind graph build`",
-        )
-    return model

@@ -36,7 +36,9 @@ from datatools.errors import RevindError
 from datatools.images import is_jpeg
 from datatools.threads import torch_threads
 from planner.graph.errors import GraphError, NoRouteError, QueryError
-from planner.graph.search import Planner, SearchConfig, load_model_for
+from planner.graph.plan import DEFAULT_MAX_JOIN_M
+from planner.graph.provenance import load_model_for
+from planner.graph.search import Planner, SearchConfig
 from planner.graph.storage import load_graph
 
 log = logging.getLogger("revind.serve")
@@ -48,7 +50,7 @@ class ServiceConfig:
     """Requests with a larger body are refused with 413 (a 640x480 JPEG in base64 is ~100 KiB)."""
     load_runs: bool = True
     """Load each graph's trained run, so starts with an image join by V; otherwise GPS-only."""
-    max_join_m: float = 50.0
+    max_join_m: float = DEFAULT_MAX_JOIN_M
     torch_threads: int = 1
     """Torch intra-op threads of the serving process, for image requests (requests run in parallel threads
     instead); set by :func:`run_server` for as long as it serves."""
@@ -186,7 +188,7 @@ def load_planners(dirs: Sequence[str | Path], config: ServiceConfig) -> dict[str
             raise GraphError(f"two graphs named {graph.name!r}", path=d, hint="rename one graph directory")
         model = None
         if config.load_runs:
-            key = str(graph.meta.get("run", {}).get("path"))
+            key = str(graph.meta.run.path)
             if key not in runs:
                 try:
                     runs[key] = load_model_for(graph)

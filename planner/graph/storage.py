@@ -9,6 +9,8 @@
       features.npy     (N, F) float32 encoder features of the nodes (joining a start image by V)
 
 One graph per reward over the same nodes: the ``reward`` column selects the edges of one.
+:class:`GraphDir` owns the paths, :class:`GraphMeta` is ``graph.json`` typed (its ``run`` and ``dataset``
+links name what the graph was built from), :func:`load_graph` reads the directory into a :class:`Graph`.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import io
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,13 +43,180 @@ EDGES_FILE = "edges.parquet"
 FEATURES_FILE = "features.npy"
 
 
+@dataclass(frozen=True)
+class RunLink:
+    """``graph.json`` ``run``: the trained run whose heads gave the edges (a field is None when not recorded)."""
+
+    path: str | None = None
+    fingerprint: str | None = None
+    dataset_fingerprint: str | None = None
+    reward_names: list[str] | None = None
+    gamma: float | None = None
+    max_training_rho: float | None = None
+
+    @classmethod
+    def of(cls, model: Any, path: str | Path) -> RunLink:
+        """The link to a loaded run (a :class:`~planner.graph.model.ValueModel`) read from ``path``."""
+        return cls(
+            path=str(Path(path).resolve()),
+            fingerprint=model.fingerprint,
+            dataset_fingerprint=model.dataset_fingerprint,
+            reward_names=list(model.reward_names),
+            gamma=float(model.gamma),
+            max_training_rho=float(model.max_training_rho),
+        )
+
+    def matches(self, model: Any) -> bool:
+        """Whether ``model`` is the run the graph was built with (by fingerprint, where one is recorded)."""
+        return not self.fingerprint or model.fingerprint == self.fingerprint
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class DatasetLink:
+    """``graph.json`` ``dataset``: the dataset the nodes came from."""
+
+    path: str | None = None
+    fingerprint: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """``graph.json`` ``thresholds``: what the build used (``tau_steps`` capped at the run's goal window)."""
+
+    tau_steps: float
+    radius_m: float
+    eta_m: float
+    gap_s: float
+    spacing_m: float
+
+
+@dataclass(frozen=True)
+class GraphMeta:
+    """``graph.json``, typed; :meth:`from_json` checks the format and version."""
+
+    name: str
+    rewards: list[str]
+    num_nodes: int
+    origin: tuple[float, float]
+    thresholds: Thresholds
+    edge_cost: str
+    k_min: dict[str, float]
+    run: RunLink = field(default_factory=RunLink)
+    dataset: DatasetLink = field(default_factory=DatasetLink)
+    config: dict[str, Any] = field(default_factory=dict)
+    """Every ``GraphConfig`` field."""
+    stats: dict[str, Any] = field(default_factory=dict)
+    """Counts before and after pruning; ``stats["graphs"][reward]`` per graph."""
+    created_at: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "name": self.name,
+            "created_at": self.created_at,
+            "rewards": list(self.rewards),
+            "num_nodes": self.num_nodes,
+            "origin": [float(self.origin[0]), float(self.origin[1])],
+            "run": self.run.to_json(),
+            "dataset": self.dataset.to_json(),
+            "config": _jsonable(self.config),
+            "thresholds": asdict(self.thresholds),
+            "edge_cost": self.edge_cost,
+            "k_min": dict(self.k_min),
+            "stats": _jsonable(self.stats),
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, path: Path) -> GraphMeta:
+        """``graph.json``'s object read from ``path``; a wrong format, version or field is a :class:`GraphError`."""
+        if not isinstance(data, dict):
+            raise GraphError("not a JSON object", path=path)
+        if data.get("format") != FORMAT_NAME:
+            raise GraphError(f"format is {data.get('format')!r}, expected {FORMAT_NAME!r}", path=path, field="format")
+        if data.get("version") != FORMAT_VERSION:
+            raise GraphError(f"version {data.get('version')!r} not supported", path=path, field="version")
+        rewards = data.get("rewards")
+        if not isinstance(rewards, list) or not rewards or not all(isinstance(r, str) for r in rewards):
+            raise GraphError("rewards must be a non-empty list of names", path=path, field="rewards")
+        try:
+            return cls(
+                name=str(data.get("name") or path.parent.name),
+                rewards=list(rewards),
+                num_nodes=int(data["num_nodes"]),
+                origin=(float(data["origin"][0]), float(data["origin"][1])),
+                thresholds=Thresholds(**data["thresholds"]),
+                edge_cost=str(data["edge_cost"]),
+                k_min={str(k): float(v) for k, v in data["k_min"].items()},
+                run=RunLink(**(data.get("run") or {})),
+                dataset=DatasetLink(**(data.get("dataset") or {})),
+                config=dict(data.get("config") or {}),
+                stats=dict(data.get("stats") or {}),
+                created_at=data.get("created_at"),
+            )
+        except KeyError as err:
+            raise GraphError("missing field", path=path, field=str(err.args[0]), hint="rebuild the graph") from err
+        except (TypeError, ValueError, IndexError, AttributeError) as err:
+            raise GraphError(f"malformed ({err})", path=path, hint="rebuild the graph") from err
+
+
+@dataclass(frozen=True)
+class GraphDir:
+    """A graph directory's paths; :meth:`load` reads it, :meth:`is_fresh` checks it against a run."""
+
+    path: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def meta_file(self) -> Path:
+        return self.path / GRAPH_FILE
+
+    @property
+    def nodes_file(self) -> Path:
+        return self.path / NODES_FILE
+
+    @property
+    def edges_file(self) -> Path:
+        return self.path / EDGES_FILE
+
+    @property
+    def features_file(self) -> Path:
+        return self.path / FEATURES_FILE
+
+    def exists(self) -> bool:
+        return self.meta_file.is_file()
+
+    def read_meta(self) -> GraphMeta:
+        """``graph.json`` alone (the nodes and edges unread)."""
+        if not self.meta_file.is_file():
+            raise GraphError(
+                f"missing {GRAPH_FILE}", path=self.path, hint="not a graph directory (`revind graph build`)"
+            )
+        return _parse_meta(self.meta_file.read_bytes(), self.meta_file)
+
+    def load(self, *, features: bool = False) -> Graph:
+        return load_graph(self.path, features=features)
+
+    def is_fresh(self, run: Any) -> bool:
+        """Whether the graph was built with ``run`` (a loaded run) as it is now."""
+        return self.read_meta().run.matches(run)
+
+
 def write_graph(
     result: BuildResult,
     output: str | Path,
     *,
     origin: tuple[float, float],
-    run_info: dict[str, Any],
-    dataset_info: dict[str, Any],
+    run: RunLink | None = None,
+    dataset: DatasetLink | None = None,
     overwrite: bool = False,
 ) -> Path:
     """Write a built graph atomically into ``output``."""
@@ -70,33 +239,31 @@ def write_graph(
                 }
             )
         )
-    meta = {
-        "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        "name": output.name,
-        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "rewards": rewards,
-        "num_nodes": len(result.nodes),
-        "origin": [float(origin[0]), float(origin[1])],
-        "run": run_info,
-        "dataset": dataset_info,
-        "config": _jsonable(result.config.__dict__),
-        "thresholds": {
-            "tau_steps": min(result.config.tau_steps, result.tau_steps),
-            "radius_m": result.radius_m,
-            "eta_m": result.config.eta_m,
-            "gap_s": result.config.gap_s,
-            "spacing_m": result.config.spacing_m,
-        },
-        "edge_cost": result.config.edge_cost,
-        "k_min": result.k_min,
-        "stats": _jsonable(result.stats),
-    }
+    meta = GraphMeta(
+        name=output.name,
+        created_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        rewards=rewards,
+        num_nodes=len(result.nodes),
+        origin=(float(origin[0]), float(origin[1])),
+        run=run or RunLink(),
+        dataset=dataset or DatasetLink(),
+        config=result.config.__dict__,
+        thresholds=Thresholds(
+            tau_steps=min(result.config.tau_steps, result.tau_steps),
+            radius_m=result.radius_m,
+            eta_m=result.config.eta_m,
+            gap_s=result.config.gap_s,
+            spacing_m=result.config.spacing_m,
+        ),
+        edge_cost=result.config.edge_cost,
+        k_min=result.k_min,
+        stats=result.stats,
+    )
     with atomic_dir(output, replace=overwrite) as tmp:
         pq.write_table(result.nodes.to_table(), tmp / NODES_FILE, compression="zstd")
         pq.write_table(pa.concat_tables(tables), tmp / EDGES_FILE, compression="zstd", row_group_size=65536)
         np.save(tmp / FEATURES_FILE, np.ascontiguousarray(result.features, dtype=np.float32))
-        atomic_write_json(tmp / GRAPH_FILE, meta)
+        atomic_write_json(tmp / GRAPH_FILE, meta.to_json())
     return output
 
 
@@ -144,7 +311,7 @@ class Graph:
     """A loaded graph directory: nodes, one CSR graph per reward, lazily the node features."""
 
     path: Path
-    meta: dict[str, Any]
+    meta: GraphMeta
     nodes: pa.Table
     east: np.ndarray
     north: np.ndarray
@@ -157,7 +324,11 @@ class Graph:
 
     @property
     def name(self) -> str:
-        return str(self.meta.get("name") or self.path.name)
+        return self.meta.name or self.path.name
+
+    @property
+    def directory(self) -> GraphDir:
+        return GraphDir(self.path)
 
     @property
     def rewards(self) -> list[str]:
@@ -169,8 +340,7 @@ class Graph:
 
     @property
     def origin(self) -> tuple[float, float]:
-        o = self.meta["origin"]
-        return float(o[0]), float(o[1])
+        return self.meta.origin
 
     @property
     def tree(self) -> cKDTree:
@@ -212,10 +382,10 @@ class Graph:
             "nodes": self.num_nodes,
             "edges": {r: g.num_edges for r, g in self.graphs.items()},
             "origin": list(self.origin),
-            "edge_cost": self.meta.get("edge_cost"),
-            "thresholds": self.meta.get("thresholds", {}),
-            "run": {k: v for k, v in self.meta.get("run", {}).items() if k != "path"},
-            "stats": {r: self.meta.get("stats", {}).get("graphs", {}).get(r, {}) for r in self.rewards},
+            "edge_cost": self.meta.edge_cost,
+            "thresholds": asdict(self.meta.thresholds),
+            "run": {k: v for k, v in self.meta.run.to_json().items() if k != "path"},
+            "stats": {r: self.meta.stats.get("graphs", {}).get(r, {}) for r in self.rewards},
             "bounds": {
                 "east": [float(self.east.min()), float(self.east.max())],
                 "north": [float(self.north.min()), float(self.north.max())],
@@ -243,6 +413,14 @@ def load_graph(path: str | Path, *, features: bool = False) -> Graph:
         os.close(dir_fd)
 
 
+def _parse_meta(data: bytes, meta_path: Path) -> GraphMeta:
+    try:
+        raw = json.loads(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise GraphError(f"invalid JSON ({err})", path=meta_path) from err
+    return GraphMeta.from_json(raw, meta_path)
+
+
 def _read_file(path: Path, dir_fd: int, name: str, hint: str = "rebuild the graph") -> bytes:
     try:
         fd = os.open(name, os.O_RDONLY, dir_fd=dir_fd)
@@ -261,25 +439,13 @@ def _read_parquet(path: Path, dir_fd: int, name: str) -> pa.Table:
 
 
 def _load_graph(path: Path, dir_fd: int, load_features: bool) -> Graph:
-    meta_path = path / GRAPH_FILE
     data = _read_file(path, dir_fd, GRAPH_FILE, hint="not a graph directory (`revind graph build`)")
-    try:
-        meta = json.loads(data)
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise GraphError(f"invalid JSON ({err})", path=meta_path) from err
-    if not isinstance(meta, dict):
-        raise GraphError("not a JSON object", path=meta_path)
-    if meta.get("format") != FORMAT_NAME:
-        raise GraphError(f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", path=meta_path, field="format")
-    if meta.get("version") != FORMAT_VERSION:
-        raise GraphError(f"version {meta.get('version')!r} not supported", path=meta_path, field="version")
-    rewards = meta.get("rewards")
-    if not isinstance(rewards, list) or not rewards or not all(isinstance(r, str) for r in rewards):
-        raise GraphError("rewards must be a non-empty list of names", path=meta_path, field="rewards")
+    meta = _parse_meta(data, path / GRAPH_FILE)
+    rewards = meta.rewards
     nodes = _read_parquet(path, dir_fd, NODES_FILE)
     n = nodes.num_rows
-    if n != meta.get("num_nodes"):
-        raise GraphError(f"{n} nodes, graph.json says {meta.get('num_nodes')}", path=path / NODES_FILE)
+    if n != meta.num_nodes:
+        raise GraphError(f"{n} nodes, graph.json says {meta.num_nodes}", path=path / NODES_FILE)
     edges = _read_parquet(path, dir_fd, EDGES_FILE)
     try:
         reward_col = np.asarray(edges.column("reward").to_pylist(), dtype=object)

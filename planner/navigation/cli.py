@@ -14,6 +14,7 @@ import numpy as np
 from datatools.threads import keeps_torch_threads
 from planner.graph.errors import GraphError
 from planner.graph.model import DISTANCE_GRAPH
+from planner.graph.provenance import graph_node_truth
 from planner.graph.search import Planner
 from planner.navigation.episodes import (
     _fmt,
@@ -127,8 +128,6 @@ def run_episodes(
 def navigate_command(args: argparse.Namespace) -> int:
     from datatools.atomic import atomic_write_bytes
     from datatools.errors import OutputExistsError
-    from planner.graph.search import load_model_for
-    from planner.graph.storage import load_graph
 
     out = Path(args.output)
     if out.exists():
@@ -136,16 +135,15 @@ def navigate_command(args: argparse.Namespace) -> int:
     size = _size(args.render_size)
     bins = _bins(args.bins)
     set_torch_threads(args.threads)
-    graph = load_graph(args.graph)
-    model = load_model_for(graph)
+    planner = Planner.from_graph_dir(args.graph)
+    graph, model = planner.graph, planner.model
     world = load_world(args.world)
-    planner = Planner(graph, model)
     rewards = args.reward or graph.rewards
     rewards = [DISTANCE_GRAPH] + [r for r in rewards if r != DISTANCE_GRAPH] if DISTANCE_GRAPH in rewards else rewards
     pairs = connected_pairs(graph, rewards, args.pairs, np.random.default_rng(args.seed), bins)
     if args.plans_only:
         return _plans_only(planner, world, pairs, rewards, out, args.json)
-    node_truth = _node_truth(graph)
+    node_truth = graph_node_truth(graph)
     variants = VARIANTS if args.compare else VARIANTS[:1]
     progress = sys.stderr.isatty() and not args.json
     rows = run_episodes(
@@ -224,20 +222,12 @@ def _signed(value: float | None) -> str:
     return "-" if value is None else f"{value:+.2f}"
 
 
-def _node_truth(graph: Any) -> np.ndarray | None:
-    """True world positions of the graph's node frames, where the graph's dataset came from ``revind synth``."""
-    from planner.viz import graph_synth_source, true_node_positions
-
-    synth = graph_synth_source(graph)
-    return true_node_positions(graph, synth) if synth is not None else None
-
-
 def _hops(graph: Any, model: Any, world: Any, count: int, size: tuple[int, int], seed: int) -> dict[str, Any]:
     import pyarrow.parquet as pq
 
     from datatools.synth.robot import SensorConfig
+    from planner.graph.provenance import graph_synth_source
     from planner.navigation.hops import drive_hop, hop_summary, sample_hops
-    from planner.viz import graph_synth_source
 
     synth = graph_synth_source(graph)
     if synth is None or not synth.ground_truth.is_file():
@@ -271,11 +261,8 @@ def _plans_only(
     planner: Planner, world: Any, pairs: list[tuple[int, int]], rewards: list[str], out: Path, as_json: bool
 ) -> int:
     from datatools.atomic import atomic_write_bytes
-    from planner.viz import graph_synth_source, true_node_positions
 
-    synth = graph_synth_source(planner.graph)
-    node_xy = true_node_positions(planner.graph, synth) if synth is not None else None
-    rows = planned_route_truth(planner, world, pairs, rewards, node_xy=node_xy)
+    rows = planned_route_truth(planner, world, pairs, rewards, node_xy=graph_node_truth(planner.graph))
     atomic_write_bytes(out, ("\n".join(json.dumps(r) for r in rows) + "\n").encode())
     summary = compare_routes(rows)
     if as_json:

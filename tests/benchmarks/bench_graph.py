@@ -208,14 +208,14 @@ def synthetic_frames(n: int, seed: int = 0) -> np.ndarray:
 
 
 def bench_build(model, n: int, out_dir: Path) -> tuple[float, float, dict]:
-    from planner.graph.storage import write_graph
+    from planner.graph.storage import RunLink, write_graph
 
     nodes = synthetic_nodes(n, seed=n)
     t0 = time.perf_counter()
     features = model.encode(synthetic_frames(n, seed=n))
     result = build_graph(nodes, features, model, REWARDS, K_MIN, GraphConfig(), None, progress=False)
     ours = time.perf_counter() - t0
-    write_graph(result, out_dir, origin=ORIGIN, run_info={"fingerprint": model.fingerprint}, dataset_info={})
+    write_graph(result, out_dir, origin=ORIGIN, run=RunLink(fingerprint=model.fingerprint))
 
     # Baseline: the same work one pair per call (features still computed once per node): the distance head
     # on every candidate pair, the value heads on the pairs that become edges.

@@ -33,13 +33,13 @@ from datatools.synth import oracle  # noqa: E402
 from datatools.synth.world import World  # noqa: E402
 from planner.demo import SETTINGS, format_table, route_table  # noqa: E402
 from planner.graph import build  # noqa: E402
-from planner.graph.search import Planner, load_model_for  # noqa: E402
+from planner.graph.provenance import graph_synth_source, load_model_for, true_node_positions  # noqa: E402
+from planner.graph.search import Planner  # noqa: E402
 from planner.graph.storage import load_graph, write_graph  # noqa: E402
 from planner.navigation.episodes import (
     connected_pairs,  # noqa: E402
     planned_route_truth,  # noqa: E402
 )
-from planner.viz import graph_synth_source, true_node_positions  # noqa: E402
 from tests.planner.graph.test_known_answer import OracleCosts  # noqa: E402
 
 REWARDS = ["distance", "grass", "sunny"]
@@ -59,11 +59,11 @@ def oracle_graph(demo: Path, graph, world: World, out: Path) -> np.ndarray:
     # goal vectors are formed in the graph's east/north; the double finds the goal node in that frame
     model.xy = np.column_stack([nodes.east, nodes.north])
     model.tree = cKDTree(model.xy)
-    model.max_training_rho = float(graph.meta["run"]["max_training_rho"])
+    model.max_training_rho = float(graph.meta.run.max_training_rho)
     feats = np.arange(len(nodes), dtype=np.float32)[:, None]
-    k_min = {r: graph.meta["k_min"][r] for r in ("grass", "sunny")}
+    k_min = {r: graph.meta.k_min[r] for r in ("grass", "sunny")}
     result = build.build_graph(nodes, feats, model, ["grass", "sunny"], k_min, cfg, None)
-    write_graph(result, out, origin=ds.origin, run_info={}, dataset_info={}, overwrite=True)
+    write_graph(result, out, origin=ds.origin, overwrite=True)
     return true_xy
 
 

@@ -61,14 +61,14 @@ def build_graph_dir(n: int, out: Path) -> object:
     import torch
 
     from planner.graph.build import GraphConfig, build_graph
-    from planner.graph.storage import write_graph
+    from planner.graph.storage import RunLink, write_graph
 
     torch.set_num_threads(1)
     model = ArchitectureDouble()
     nodes = synthetic_nodes(n, seed=n)
     features = model.encode(synthetic_frames(n, seed=n))
     result = build_graph(nodes, features, model, REWARDS, K_MIN, GraphConfig(), None, progress=False)
-    write_graph(result, out, origin=ORIGIN, run_info={"fingerprint": model.fingerprint}, dataset_info={})
+    write_graph(result, out, origin=ORIGIN, run=RunLink(fingerprint=model.fingerprint))
     return result
 
 
@@ -169,7 +169,7 @@ class Stats:
 
 
 async def soak(port: int, pid: int, bodies, graph_dir: Path, result, args) -> dict:
-    from planner.graph.storage import write_graph
+    from planner.graph.storage import DatasetLink, RunLink, write_graph
 
     stats = Stats()
     stop = asyncio.Event()
@@ -221,8 +221,8 @@ async def soak(port: int, pid: int, bodies, graph_dir: Path, result, args) -> di
                     result,
                     graph_dir,
                     origin=ORIGIN,
-                    run_info={"fingerprint": "architecture-double"},
-                    dataset_info={"replaced": len(reloads) + 1},
+                    run=RunLink(fingerprint="architecture-double"),
+                    dataset=DatasetLink(fingerprint=f"replaced-{len(reloads) + 1}"),
                     overwrite=True,
                 )
                 os.kill(pid, signal.SIGHUP)

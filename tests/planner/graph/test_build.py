@@ -21,7 +21,7 @@ from planner.graph.build import (
 )
 from planner.graph.errors import GraphError
 from planner.graph.model import edge_costs
-from planner.graph.storage import load_graph, write_graph
+from planner.graph.storage import RunLink, load_graph, write_graph
 from tests.planner.graph.conftest import (
     STEP_M,
     ClosedFormRun,
@@ -199,9 +199,9 @@ def test_unknown_reward_and_missing_floor_are_one_line_errors(two_route_dataset,
 def test_write_and_load_round_trip(two_route_dataset, tmp_path: Path) -> None:
     result = _build(two_route_dataset)
     out = tmp_path / "graph"
-    write_graph(result, out, origin=two_route_dataset.origin, run_info={"fingerprint": "x"}, dataset_info={})
+    write_graph(result, out, origin=two_route_dataset.origin, run=RunLink(fingerprint="x"))
     with pytest.raises(OutputExistsError):
-        write_graph(result, out, origin=two_route_dataset.origin, run_info={}, dataset_info={})
+        write_graph(result, out, origin=two_route_dataset.origin)
     g = load_graph(out)
     assert g.rewards == ["grass", "distance"]
     assert g.num_nodes == len(result.nodes)
@@ -213,15 +213,15 @@ def test_write_and_load_round_trip(two_route_dataset, tmp_path: Path) -> None:
         assert got == want
     np.testing.assert_array_equal(np.asarray(g.features), result.features)
     meta = g.meta
-    assert meta["thresholds"]["tau_steps"] == 50.0 and meta["run"]["fingerprint"] == "x"
-    assert meta["stats"]["graphs"]["grass"]["edges_after_pruning"] == g.graphs["grass"].num_edges
+    assert meta.thresholds.tau_steps == 50.0 and meta.run.fingerprint == "x"
+    assert meta.stats["graphs"]["grass"]["edges_after_pruning"] == g.graphs["grass"].num_edges
 
 
 def test_load_refuses_a_broken_graph_dir(two_route_dataset, tmp_path: Path) -> None:
     with pytest.raises(GraphError, match="graph.json"):
         load_graph(tmp_path)
     out = tmp_path / "g"
-    write_graph(_build(two_route_dataset), out, origin=two_route_dataset.origin, run_info={}, dataset_info={})
+    write_graph(_build(two_route_dataset), out, origin=two_route_dataset.origin)
     (out / "edges.parquet").unlink()
     with pytest.raises(GraphError, match="missing"):
         load_graph(out)

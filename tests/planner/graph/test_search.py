@@ -15,7 +15,7 @@ from planner.graph import cli as graph_cli
 from planner.graph.build import GraphConfig, build_from_dataset
 from planner.graph.errors import NoRouteError, QueryError
 from planner.graph.search import Planner
-from planner.graph.storage import load_graph, write_graph
+from planner.graph.storage import RunLink, load_graph, write_graph
 from tests.planner.graph.conftest import (
     GREEN_RGB,
     GREY_RGB,
@@ -32,7 +32,7 @@ def _graph_dir(ds, tmp_path: Path, run: ClosedFormRun | None = None, **config) -
     run = run or ClosedFormRun()
     result = build_from_dataset(ds, run, None, GraphConfig(**config))
     out = tmp_path / "graph"
-    write_graph(result, out, origin=ds.origin, run_info={"fingerprint": run.fingerprint}, dataset_info={})
+    write_graph(result, out, origin=ds.origin, run=RunLink(fingerprint=run.fingerprint))
     return out
 
 

@@ -15,7 +15,7 @@ from datatools.geo import en_to_latlon
 from planner.graph.build import GraphConfig, build_from_dataset
 from planner.graph.search import Planner
 from planner.graph.service import ServiceConfig, create_app, serve_in_thread
-from planner.graph.storage import load_graph, write_graph
+from planner.graph.storage import RunLink, load_graph, write_graph
 from tests.planner.graph.conftest import GREY_RGB, ORIGIN, ClosedFormRun, jpeg, two_route_tables, write_dataset
 
 LIMIT = 256 * 1024
@@ -33,7 +33,7 @@ def planners(tmp_path_factory) -> dict[str, Planner]:
     run = ClosedFormRun()
     out = root / "campus"
     result = build_from_dataset(ds, run, None, GraphConfig())
-    write_graph(result, out, origin=ds.origin, run_info={"fingerprint": run.fingerprint}, dataset_info={})
+    write_graph(result, out, origin=ds.origin, run=RunLink(fingerprint=run.fingerprint))
     return {"campus": Planner(load_graph(out), run)}
 
 
@@ -236,8 +236,7 @@ def _build_into(ds, out, spacing: float, overwrite: bool = False) -> int:
         result,
         out,
         origin=ds.origin,
-        run_info={"fingerprint": run.fingerprint},
-        dataset_info={},
+        run=RunLink(fingerprint=run.fingerprint),
         overwrite=overwrite,
     )
     return len(result.nodes)

@@ -73,7 +73,7 @@ def world_and_graph(tmp_path_factory):
     ds = Dataset(root / "ds")
     run = ClosedFormRun(max_training_rho=2.5)
     result = build_from_dataset(ds, run, None, GraphConfig(), k_min={"grass": 0.25})
-    write_graph(result, root / "g", origin=ds.origin, run_info={}, dataset_info={})
+    write_graph(result, root / "g", origin=ds.origin)
     return world, Planner(load_graph(root / "g"), run), run
 
 

@@ -80,7 +80,7 @@ def planner(tmp_path_factory) -> Planner:
     ds = write_dataset(root / "ds", two_route_tables())
     run = ClosedFormRun()
     result = build_from_dataset(ds, run, None, GraphConfig())
-    write_graph(result, root / "g", origin=ds.origin, run_info={}, dataset_info={})
+    write_graph(result, root / "g", origin=ds.origin)
     return Planner(load_graph(root / "g"), run)
 
 

@@ -98,9 +98,7 @@ def walled_planner(tmp_path_factory) -> Planner:
     root: Path = tmp_path_factory.mktemp("walled")
     ds = write_dataset(root / "ds", two_route_tables())
     run = ClosedFormRun()
-    write_graph(
-        build_from_dataset(ds, run, None, GraphConfig()), root / "g", origin=ds.origin, run_info={}, dataset_info={}
-    )
+    write_graph(build_from_dataset(ds, run, None, GraphConfig()), root / "g", origin=ds.origin)
     return Planner(load_graph(root / "g"), run)
 
 
