@@ -430,8 +430,19 @@ class Navigator:
         ``env.true_xy``; NaN where unknown), is used only to report the localization error in nodes; an
         environment with ``true_en()`` (its true position in the graph's east/north) gives it in metres.
         """
-        cfg = self.config
         t0 = time.perf_counter()
+        ep = self._begin(env, goal_latlon)
+        while ep.steps < ep.limit:
+            reason = self._control_step(env, ep, goal_latlon, node_truth)
+            if reason is not None:
+                ep.reason = reason
+                break
+        elapsed = time.perf_counter() - t0  # the control loop only: scoring below reads the world's truth
+        return self._score(env, ep, goal_latlon, elapsed)
+
+    # -- the episode's steps
+    def _begin(self, env: NavEnv, goal_latlon: tuple[float, float]) -> _Episode:
+        cfg = self.config
         g = self.planner.graph
         goal_en = np.array([float(v) for v in g.to_en(*goal_latlon)])
         localizer = Localizer(g.to_en, cfg.gps_gain)
@@ -439,110 +450,171 @@ class Navigator:
         position = localizer.update(obs, 0.0, cfg.step_dt)
         straight = env.true_distance(goal_latlon)
         limit = cfg.max_steps or int(3 * straight / 0.28) + 60
-        trail = [env.true_xy()]
-        steps = replans = collisions = removals = relocalizations = 0
-        removed: set[tuple[int, int]] = set()
-        loc_err: list[float] = []
-        loc_nodes: list[int] = []
-        reason = "step limit"
-        route: RouteLocalizer | None = None
-        nodes: list[int] = []
-        last_pass, last_index, route_index = 0, -1, 0
+        return _Episode(goal_en, localizer, obs, position, straight, limit, trail=[env.true_xy()])
 
-        def near_goal(p: tuple[float, float] | None) -> bool:
-            return p is not None and math.hypot(goal_en[0] - p[0], goal_en[1] - p[1]) <= cfg.stop_radius_m
+    def _near_goal(self, ep: _Episode) -> bool:
+        p = ep.position
+        return p is not None and math.hypot(ep.goal_en[0] - p[0], ep.goal_en[1] - p[1]) <= self.config.stop_radius_m
 
-        while steps < limit:
-            if position is None:
-                reason = "lost"  # no fix yet: nowhere to plan from
-                break
-            if near_goal(position):
-                reason = "stopped"
-                break
-            # the graph's run localizes; a flat episode driven by another policy needs only that policy's features
-            feats = self._features(self.model, obs) if self.use_graph or self.policy is self.model else None
-            if self.use_graph and route is None:
-                try:
-                    kw = {"start_node": nodes[route_index], "exclude": removed} if nodes else {}
-                    plan = self._plan(position, obs, goal_latlon, **kw)
-                except QueryError:
-                    reason = "lost"
-                    break
-                replans += 1
-                nodes = list(plan.node_path)
-                route = RouteLocalizer(self.model, g.east[nodes], g.north[nodes], cfg)
-                last_pass, last_index = steps, -1
-            if route is not None:
-                route_index = route.update(feats, position, obs.heading)
-                if node_truth is not None:
-                    truth_xy = node_truth[nodes]
-                    gap = np.hypot(*(truth_xy - env.true_xy()).T)
-                    if np.isfinite(gap).any():
-                        loc_nodes.append(abs(int(np.nanargmin(gap)) - route_index))
-                true_en = env.true_en() if hasattr(env, "true_en") else None
-                if true_en is not None:
-                    loc_err.append(float(np.hypot(*(np.asarray(true_en) - np.asarray(position)))))
-                if route_index != last_index:
-                    last_pass, last_index = steps, route_index
-                elif (
-                    route_index > 0
-                    and removals < cfg.max_removals
-                    and steps - last_pass > cfg.stuck_steps + 2.0 * route.hop_m(route_index) / cfg.nominal_step_m
-                ):
-                    removed.add((nodes[route_index - 1], nodes[route_index]))
-                    removals += 1
-                    route_index -= 1
-                    relocalizations += route.relocalizations
-                    route = None
-                    continue
-                k, target = choose_subgoal(route, position, self.subgoal_max_steps, cfg)
-                if k == len(nodes) - 1 and float(np.hypot(*(target - route.pose(k)))) < 1e-6:
-                    target = goal_en
-            else:
-                target = goal_en
-            goal = relative_goal(position[0], position[1], obs.heading, target[0], target[1])
-            policy_feats = (
-                feats if self.policy is self.model and feats is not None else self._features(self.policy, obs)
-            )
-            v, w = self.drive(policy_feats, obs, goal)
-            obs = env.step(v, w)
-            position = localizer.update(obs, v, cfg.step_dt)
-            steps += 1
-            trail.append(env.true_xy())
-            if obs.collided:
-                collisions += 1
-                if cfg.stop_on_collision:
-                    reason = "collision"
-                    break
-        elapsed = time.perf_counter() - t0  # the control loop only: scoring below reads the world's truth
-        if reason == "step limit" and near_goal(position):
+    def _control_step(
+        self, env: NavEnv, ep: _Episode, goal_latlon: tuple[float, float], node_truth: np.ndarray | None
+    ) -> str | None:
+        """One control step: (re)plan, localize on the route, pick the target, drive. Returns why the
+        episode ends here, or None to go on (also after dropping an edge, which moves nothing)."""
+        if ep.position is None:
+            return "lost"  # no fix yet: nowhere to plan from
+        if self._near_goal(ep):
+            return "stopped"
+        # the graph's run localizes; a flat episode driven by another policy needs only that policy's features
+        feats = self._features(self.model, ep.obs) if self.use_graph or self.policy is self.model else None
+        if self.use_graph and ep.route is None and not self._replan(ep, goal_latlon):
+            return "lost"
+        if ep.route is not None:
+            target = self._follow_route(env, ep, feats, node_truth)
+            if target is None:
+                return None
+        else:
+            target = ep.goal_en
+        self._move(env, ep, feats, target)
+        if ep.obs.collided:
+            ep.collisions += 1
+            if self.config.stop_on_collision:
+                return "collision"
+        return None
+
+    def _replan(self, ep: _Episode, goal_latlon: tuple[float, float]) -> bool:
+        """A route from the start (or from the last localized node, without the dropped edges); False: none."""
+        assert ep.position is not None
+        try:
+            kw = {"start_node": ep.nodes[ep.route_index], "exclude": ep.removed} if ep.nodes else {}
+            plan = self._plan(ep.position, ep.obs, goal_latlon, **kw)
+        except QueryError:
+            return False
+        g = self.planner.graph
+        ep.replans += 1
+        ep.nodes = list(plan.node_path)
+        ep.route = RouteLocalizer(self.model, g.east[ep.nodes], g.north[ep.nodes], self.config)
+        ep.last_pass, ep.last_index = ep.steps, -1
+        return True
+
+    def _follow_route(self, env: NavEnv, ep: _Episode, feats: Any, node_truth: np.ndarray | None) -> np.ndarray | None:
+        """Localize on the route and return the subgoal to drive to; None when the edge ahead was dropped."""
+        route = ep.route
+        assert route is not None and ep.position is not None
+        ep.route_index = route.update(feats, ep.position, ep.obs.heading)
+        self._record_localization(env, ep, node_truth)
+        if ep.route_index != ep.last_index:
+            ep.last_pass, ep.last_index = ep.steps, ep.route_index
+        elif self._stuck(ep):
+            self._drop_edge_ahead(ep)
+            return None
+        k, target = choose_subgoal(route, ep.position, self.subgoal_max_steps, self.config)
+        if k == len(ep.nodes) - 1 and float(np.hypot(*(target - route.pose(k)))) < 1e-6:
+            target = ep.goal_en
+        return target
+
+    def _record_localization(self, env: NavEnv, ep: _Episode, node_truth: np.ndarray | None) -> None:
+        if node_truth is not None:
+            truth_xy = node_truth[ep.nodes]
+            gap = np.hypot(*(truth_xy - env.true_xy()).T)
+            if np.isfinite(gap).any():
+                ep.loc_nodes.append(abs(int(np.nanargmin(gap)) - ep.route_index))
+        true_en = env.true_en() if hasattr(env, "true_en") else None
+        if true_en is not None:
+            ep.loc_err.append(float(np.hypot(*(np.asarray(true_en) - np.asarray(ep.position)))))
+
+    def _stuck(self, ep: _Episode) -> bool:
+        """No node passed for ``stuck_steps`` beyond twice the hop's length at the nominal step."""
+        cfg = self.config
+        assert ep.route is not None
+        return (
+            ep.route_index > 0
+            and ep.removals < cfg.max_removals
+            and ep.steps - ep.last_pass > cfg.stuck_steps + 2.0 * ep.route.hop_m(ep.route_index) / cfg.nominal_step_m
+        )
+
+    def _drop_edge_ahead(self, ep: _Episode) -> None:
+        """Drop the edge into the current route node for the rest of the episode; replan from the one before."""
+        assert ep.route is not None
+        ep.removed.add((ep.nodes[ep.route_index - 1], ep.nodes[ep.route_index]))
+        ep.removals += 1
+        ep.route_index -= 1
+        ep.relocalizations += ep.route.relocalizations
+        ep.route = None
+
+    def _move(self, env: NavEnv, ep: _Episode, feats: Any, target: np.ndarray) -> None:
+        cfg = self.config
+        assert ep.position is not None
+        goal = relative_goal(ep.position[0], ep.position[1], ep.obs.heading, target[0], target[1])
+        policy_feats = feats if self.policy is self.model and feats is not None else self._features(self.policy, ep.obs)
+        v, w = self.drive(policy_feats, ep.obs, goal)
+        ep.obs = env.step(v, w)
+        ep.position = ep.localizer.update(ep.obs, v, cfg.step_dt)
+        ep.steps += 1
+        ep.trail.append(env.true_xy())
+
+    def _score(self, env: NavEnv, ep: _Episode, goal_latlon: tuple[float, float], elapsed: float) -> EpisodeResult:
+        """The episode's result, judged on the environment's truth."""
+        cfg = self.config
+        reason = ep.reason
+        if reason == "step limit" and self._near_goal(ep):
             reason = "stopped"
         final_distance = env.true_distance(goal_latlon)
         shortest_fn = getattr(env, "shortest_path_m", None)
-        shortest = float(shortest_fn(goal_latlon)) if shortest_fn is not None else straight
+        shortest = float(shortest_fn(goal_latlon)) if shortest_fn is not None else ep.straight
         if reason == "stopped":
             reason = "goal" if final_distance <= cfg.goal_radius_m else "stopped short"
-        xy = np.asarray(trail)
+        xy = np.asarray(ep.trail)
         truth = env.path_truth(xy)
-        success = reason == "goal" and collisions == 0
+        success = reason == "goal" and ep.collisions == 0
         driven = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
         return EpisodeResult(
             success=success,
             reason=reason,
-            steps=steps,
-            replans=replans,
-            collisions=collisions,
+            steps=ep.steps,
+            replans=ep.replans,
+            collisions=ep.collisions,
             path_length_m=driven,
-            straight_line_m=straight,
+            straight_line_m=ep.straight,
             final_distance_m=final_distance,
             grass_fraction=float(truth.get("grass", math.nan)),
             sun_fraction=float(truth.get("sunny", math.nan)),
             reward=self.reward,
             seconds=elapsed,
-            edges_removed=removals,
-            relocalizations=relocalizations + route_relocalizations(route),
+            edges_removed=ep.removals,
+            relocalizations=ep.relocalizations + route_relocalizations(ep.route),
             shortest_path_m=shortest,
             spl=float(success) * shortest / max(driven, shortest, 1e-9),
-            localization_error_m=loc_err,
-            localization_error_nodes=loc_nodes,
+            localization_error_m=ep.loc_err,
+            localization_error_nodes=ep.loc_nodes,
         )
+
+
+@dataclass
+class _Episode:
+    """What one episode carries from control step to control step."""
+
+    goal_en: np.ndarray
+    localizer: Localizer
+    obs: Observation
+    position: tuple[float, float] | None
+    straight: float
+    """True straight-line distance to the goal at the start (metres)."""
+    limit: int
+    trail: list[np.ndarray]
+    """True positions, one per control step and the start."""
+    steps: int = 0
+    replans: int = 0
+    collisions: int = 0
+    removals: int = 0
+    relocalizations: int = 0
+    """Re-localizations of the routes already given up (the current route counts its own)."""
+    removed: set[tuple[int, int]] = field(default_factory=set)
+    loc_err: list[float] = field(default_factory=list)
+    loc_nodes: list[int] = field(default_factory=list)
+    reason: str = "step limit"
+    route: RouteLocalizer | None = None
+    nodes: list[int] = field(default_factory=list)
+    last_pass: int = 0
+    last_index: int = -1
+    route_index: int = 0
