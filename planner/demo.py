@@ -6,9 +6,9 @@ convert both to datasets, label grass and sunny with the HSV presets, build the 
 traversals, plan the same start/goal pairs under each reward, score each route against the world's true
 terrain, write rerun recordings and print one table row per reward.
 
-Every stage runs the same code as its ``revind`` command. Stages whose output exists are reused, so a
-killed demo re-run with the same ``-o`` resumes; ``--fresh`` starts over. ``--preset tiny`` makes a
-seconds-long version for tests and notebooks.
+Every stage calls the Python API its ``revind`` command calls, with that command's defaults. Stages
+whose output exists are reused, so a killed demo re-run with the same ``-o`` resumes; ``--fresh`` starts
+over. ``--preset tiny`` makes a seconds-long version for tests and notebooks.
 """
 
 from __future__ import annotations
@@ -79,14 +79,6 @@ def _stage(name: str, started: float) -> None:
     print(f"[{time.perf_counter() - started:6.1f} s] {name}", file=sys.stderr, flush=True)
 
 
-def _cli(argv: list[str]) -> Any:
-    """Run one ``revind`` subcommand in-process (the same parser and handler as the command line)."""
-    from planner.cli import build_parser
-
-    args = build_parser().parse_args(argv)
-    return args.func(args)
-
-
 def run_demo(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(tempfile.mkdtemp(prefix="revind-demo-"))
     if args.fresh and out.exists():
@@ -122,48 +114,28 @@ def _heldout_world(synth_dir: Path) -> Path:
 def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     """Every stage of the demo under ``out``; returns the route table (per reward)."""
     started = time.perf_counter()
-    workers = [] if settings.workers is None else ["--workers", str(settings.workers)]
     synth_dir = out / "synth"
     if not (synth_dir / "synth.json").is_file():
         _stage(f"synthesize the {settings.synth_preset} world", started)
-        _cli(["synth", str(synth_dir), "--preset", settings.synth_preset, "--seed", str(settings.seed), *workers])
+        synthesize(synth_dir, settings)
     datasets = {"train": (out / "train", "train", "exploration"), "target": (out / "target", "heldout", "traversal")}
     for key, (path, split, kind) in datasets.items():
         if not (path / "dataset.json").is_file():
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
             files = drive_files(synth_dir, split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
-        for label in ("grass", "sunny"):
-            _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
-        for name, spec in REWARD_SPECS.items():
-            _cli(["reward", str(path), "--name", name, "--spec", spec])
+        label_and_reward(path, settings)
     _stage("labels and rewards done", started)
 
     run_dir = out / "run"
-    if _run_status(run_dir) != "complete":
+    status = _run_status(run_dir)
+    if status != "complete":
         _stage("train IQL (cpu preset): distance head + grass + sunny", started)
-        steps = [] if settings.train_steps is None else ["--steps", str(settings.train_steps)]
-        resume = ["--resume"] if _run_status(run_dir) == "training" else ["--overwrite"]
-        _cli(
-            [
-                "train",
-                str(out / "train"),
-                "--reward",
-                "grass",
-                "--reward",
-                "sunny",
-                "-o",
-                str(run_dir),
-                "--preset",
-                "cpu",
-                *resume,
-                *steps,
-            ]
-        )
+        train_run(out / "train", run_dir, settings, resume=status == "training")
     graph_dir = out / "graph"
     if not (graph_dir / "graph.json").is_file():
         _stage("build the graphs over the held-out traversals", started)
-        _cli(["graph", "build", str(out / "target"), "--run", str(run_dir), "-o", str(graph_dir), "--overwrite"])
+        build_graphs(out / "target", run_dir, graph_dir)
 
     _stage("plan the same pairs under each reward and score them on the true terrain", started)
     rows = plan_routes(graph_dir, _heldout_world(synth_dir), settings)
@@ -200,6 +172,52 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     table["output"] = str(out)
     _stage(f"done: {out}", started)
     return table
+
+
+def synthesize(synth_dir: Path, settings: DemoSettings) -> None:
+    """``revind synth SYNTH_DIR --preset P --seed S``."""
+    from datatools.synth.build import run_synth
+    from datatools.synth.presets import preset_config
+
+    config = preset_config(settings.synth_preset, seed=settings.seed)
+    run_synth(synth_dir, config, workers=1 if settings.workers is None else settings.workers)
+
+
+def label_and_reward(dataset_dir: Path, settings: DemoSettings) -> None:
+    """``revind label hsv --preset L --name L`` for grass and sunny, then ``revind reward`` for each spec
+    (each skipped where its set is current)."""
+    from labelers.hsv import preset, run_hsv
+    from labelers.rewards import run_reward
+    from labelers.specs import parse_spec
+
+    progress = sys.stderr.isatty()
+    for label in ("grass", "sunny"):
+        run_hsv(Dataset(dataset_dir), label, preset(label), workers=settings.workers, progress=progress)
+    for name, spec in REWARD_SPECS.items():
+        run_reward(Dataset(dataset_dir), name, parse_spec(spec), workers=settings.workers or 1, progress=progress)
+
+
+def train_run(dataset_dir: Path, run_dir: Path, settings: DemoSettings, *, resume: bool) -> None:
+    """``revind train DATASET --reward grass --reward sunny -o RUN_DIR --preset cpu`` (``--resume`` a run
+    still training, else ``--overwrite``)."""
+    from planner.iql.config import IQLConfig, preset
+    from planner.iql.run import read_run_meta
+    from planner.iql.train import train
+
+    config = IQLConfig.from_json(read_run_meta(run_dir)["config"]) if resume else preset("cpu")
+    if settings.train_steps is not None:
+        config = config.replace(steps=settings.train_steps)
+    progress = sys.stderr.isatty()
+    train(dataset_dir, ["grass", "sunny"], run_dir, config, resume=resume, overwrite=not resume, progress=progress)
+
+
+def build_graphs(dataset_dir: Path, run_dir: Path, graph_dir: Path) -> None:
+    """``revind graph build DATASET --run RUN_DIR -o GRAPH_DIR --overwrite``, every reward of the run."""
+    from planner.graph.provenance import open_run
+    from planner.graph.storage import build_graph_dir
+
+    dataset = Dataset(dataset_dir)
+    build_graph_dir(dataset, open_run(run_dir), run_dir, graph_dir, overwrite=True, progress=sys.stderr.isatty())
 
 
 def _run_status(run_dir: Path) -> str | None:

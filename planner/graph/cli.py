@@ -92,8 +92,8 @@ def _k_min(items: list[str]) -> dict[str, float]:
 @keeps_torch_threads
 def _graph_build(args: argparse.Namespace) -> int:
     from datatools.dataset import Dataset
-    from planner.graph.build import GraphConfig, build_from_dataset
-    from planner.graph.storage import DatasetLink, RunLink, write_graph
+    from planner.graph.build import GraphConfig
+    from planner.graph.storage import build_graph_dir
 
     output = Path(args.output)
     if output.exists() and not args.overwrite:
@@ -114,14 +114,16 @@ def _graph_build(args: argparse.Namespace) -> int:
     dataset = Dataset(args.dataset)
     model = load_run_dir(args.run)
     progress = sys.stderr.isatty() and not args.json
-    result = build_from_dataset(dataset, model, args.reward, config, _k_min(args.k_min), progress=progress)
-    write_graph(
-        result,
+    result = build_graph_dir(
+        dataset,
+        model,
+        args.run,
         output,
-        origin=dataset.origin,
-        run=RunLink.of(model, args.run),
-        dataset=DatasetLink(path=str(Path(args.dataset).resolve()), fingerprint=dataset.fingerprint),
+        config,
+        rewards=args.reward,
+        k_min=_k_min(args.k_min),
         overwrite=args.overwrite,
+        progress=progress,
     )
     summary = {"output": str(output), **result.stats}
     if args.json:
@@ -143,11 +145,9 @@ def _graph_build(args: argparse.Namespace) -> int:
 
 
 def load_run_dir(path: str | Path) -> Any:
-    try:
-        from planner.iql.run import load_run
-    except ImportError as err:
-        raise GraphError("the IQL package cannot load runs here", path=path, field="run") from err
-    return load_run(path)
+    from planner.graph.provenance import open_run
+
+    return open_run(path)
 
 
 def _plan(args: argparse.Namespace) -> int:

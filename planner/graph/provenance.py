@@ -1,10 +1,10 @@
 """Where a graph came from: graph -> run, graph -> dataset -> the ``revind synth`` output behind it.
 
 ``graph.json`` links the run whose heads gave the edges (:class:`~planner.graph.storage.RunLink`) and the
-dataset the nodes came from (:class:`~planner.graph.storage.DatasetLink`). Each link is followed here, in
-one function each, through the owning package's own loader: :func:`load_model_for` through
-``planner.iql.run.load_run``, :func:`graph_dataset` through ``datatools.dataset.Dataset``,
-:func:`graph_synth_source` through ``datatools.viz.find_synth_source``.
+dataset the nodes came from (:class:`~planner.graph.storage.DatasetLink`). Each link is followed here,
+in one function, through the owning package's loader: :func:`open_run` (and :func:`load_model_for`, which
+checks the fingerprint) through ``planner.iql.run.load_run``, :func:`graph_dataset` through
+``datatools.dataset.Dataset``, :func:`graph_synth_source` through ``datatools.viz.find_synth_source``.
 """
 
 from __future__ import annotations
@@ -20,16 +20,21 @@ from planner.graph.model import ValueModel
 from planner.graph.storage import Graph
 
 
+def open_run(run_dir: str | Path) -> ValueModel:
+    """A trained run directory, loaded for evaluation (the one place the graph side opens one)."""
+    try:
+        from planner.iql.run import load_run
+    except ImportError as err:
+        raise GraphError("the IQL package is not available", field="run", hint="install revind fully") from err
+    return load_run(run_dir)
+
+
 def load_model_for(graph: Graph) -> ValueModel:
     """The trained run a graph was built with (``graph.json`` run.path), checked by fingerprint."""
     link = graph.meta.run
     if not link.path:
         raise GraphError("graph.json names no run", path=graph.path, field="run.path")
-    try:
-        from planner.iql.run import load_run
-    except ImportError as err:
-        raise GraphError("the IQL package is not available", field="run", hint="install revind fully") from err
-    model = load_run(link.path)
+    model = open_run(link.path)
     if not link.matches(model):
         raise GraphError(
             "the run changed since the graph was built (fingerprint differs)",

@@ -30,10 +30,12 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from datatools.atomic import atomic_dir, atomic_write_json
+from datatools.dataset import Dataset
 from datatools.errors import OutputExistsError
 from datatools.geo import en_to_latlon, latlon_to_en
-from planner.graph.build import KIND_NAMES, BuildResult
+from planner.graph.build import KIND_NAMES, BuildResult, GraphConfig, build_from_dataset
 from planner.graph.errors import GraphError
+from planner.graph.model import ValueModel
 
 FORMAT_NAME = "revind-graph"
 FORMAT_VERSION = 1
@@ -265,6 +267,32 @@ def write_graph(
         np.save(tmp / FEATURES_FILE, np.ascontiguousarray(result.features, dtype=np.float32))
         atomic_write_json(tmp / GRAPH_FILE, meta.to_json())
     return output
+
+
+def build_graph_dir(
+    dataset: Dataset,
+    model: ValueModel,
+    run_dir: str | Path,
+    output: str | Path,
+    config: GraphConfig | None = None,
+    *,
+    rewards: list[str] | None = None,
+    k_min: dict[str, float] | None = None,
+    overwrite: bool = False,
+    progress: bool = False,
+) -> BuildResult:
+    """Build the graphs over ``dataset`` with ``model``, the run loaded from ``run_dir``, and write them
+    into ``output``, linked to both (``revind graph build``)."""
+    result = build_from_dataset(dataset, model, rewards, config, k_min, progress=progress)
+    write_graph(
+        result,
+        output,
+        origin=dataset.origin,
+        run=RunLink.of(model, run_dir),
+        dataset=DatasetLink(path=str(Path(dataset.path).resolve()), fingerprint=dataset.fingerprint),
+        overwrite=overwrite,
+    )
+    return result
 
 
 def _jsonable(obj: Any) -> Any:
