@@ -127,24 +127,7 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
     more than a metre of false travel per step and put nodes every frame or two. Frames without a position
     cannot be nodes. A recording gap over ``gap_s`` starts a new chain (no temporal edge across it).
     """
-    traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
-    cols = {
-        c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
-        for c in ("timestamp", "lat", "lon", "east", "north", "heading")
-    }
-    if all(c in frames.column_names for c in FUSED_POSITION):
-        fused_lat, fused_lon = (
-            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in FUSED_POSITION
-        )
-        has = np.isfinite(fused_lat) & np.isfinite(fused_lon)
-        cols["lat"] = np.where(has, fused_lat, cols["lat"])
-        cols["lon"] = np.where(has, fused_lon, cols["lon"])
-    for c in ("x", "y"):
-        cols[c] = (
-            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
-            if c in frames.column_names
-            else np.full(len(traj), np.nan)
-        )
+    traj, cols = _node_columns(frames)
     step = frames.column("step").to_numpy(zero_copy_only=False)
     n = len(traj)
     if n == 0:
@@ -202,6 +185,30 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
         temporal=np.asarray(temporal, dtype=np.int64).reshape(-1, 2),
         temporal_frames=[(f + row_offset, g + row_offset) for f, g in temporal_frames],
     )
+
+
+def _node_columns(frames: pa.Table) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """traj_id, and the float columns a node takes: lat/lon (the fused position where there is one), east,
+    north, heading, timestamp and the odometry x, y (NaN where the dataset has none)."""
+    traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
+    cols = {
+        c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+        for c in ("timestamp", "lat", "lon", "east", "north", "heading")
+    }
+    if all(c in frames.column_names for c in FUSED_POSITION):
+        fused_lat, fused_lon = (
+            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in FUSED_POSITION
+        )
+        has = np.isfinite(fused_lat) & np.isfinite(fused_lon)
+        cols["lat"] = np.where(has, fused_lat, cols["lat"])
+        cols["lon"] = np.where(has, fused_lon, cols["lon"])
+    for c in ("x", "y"):
+        cols[c] = (
+            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+            if c in frames.column_names
+            else np.full(len(traj), np.nan)
+        )
+    return traj, cols
 
 
 def _node_heading(

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from planner.geometry import relative_goal
-from planner.navigation.navigator import NavConfig, PolicySource, WaypointTracker, straight_waypoints
+from planner.navigation.navigator import NavConfig, PolicySource
+from planner.navigation.tracker import WaypointTracker, straight_waypoints
 
 
 @dataclass(frozen=True)

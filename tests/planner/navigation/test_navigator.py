@@ -13,7 +13,9 @@ from planner.graph.build import GraphConfig, build_from_dataset
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.episodes import sample_pairs, summarize
-from planner.navigation.navigator import Localizer, NavConfig, Navigator, Observation, WaypointTracker
+from planner.navigation.localization import Localizer
+from planner.navigation.navigator import NavConfig, Navigator, Observation
+from planner.navigation.tracker import WaypointTracker
 from tests.planner.graph.conftest import GREEN_RGB, GREY_RGB, ORIGIN, ClosedFormRun
 
 

@@ -17,7 +17,8 @@ from datatools.geo import en_to_latlon
 from planner.graph.build import GraphConfig, build_from_dataset, select_nodes
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
-from planner.navigation.navigator import NavConfig, Navigator, RouteLocalizer, choose_subgoal
+from planner.navigation.localization import RouteLocalizer, choose_subgoal
+from planner.navigation.navigator import NavConfig, Navigator
 from tests.planner.graph.conftest import ORIGIN, ClosedFormRun, polyline, trajectory_table, two_route_tables
 from tests.planner.navigation.test_navigator import FlatWorld
 
