@@ -46,7 +46,7 @@ def _configure_viz(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure_viz_dataset(ds: argparse.ArgumentParser) -> None:
-    from planner.viz import viz_dataset_command
+    from planner.viz.commands import viz_dataset_command
 
     ds.add_argument("dataset", metavar="DATASET")
     ds.add_argument("-o", "--output", required=True, metavar="FILE.rrd")
@@ -65,7 +65,7 @@ def _configure_viz_dataset(ds: argparse.ArgumentParser) -> None:
 
 def _configure_viz_graph(gr: argparse.ArgumentParser) -> None:
     from planner.graph.search import SearchConfig
-    from planner.viz import viz_graph_command
+    from planner.viz.commands import viz_graph_command
 
     gr.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")
     gr.add_argument("-o", "--output", required=True, metavar="FILE.rrd")

@@ -23,15 +23,12 @@ _EXPORTS = {
     "Camera": "camera",
     "CameraConfig": "camera",
     "Exposure": "camera",
-    "DISTANCE_REWARD": "oracle",
-    "GRASS_REWARD": "oracle",
-    "SUNNY_REWARD": "oracle",
     "cost_to_go": "oracle",
     "optimal_path": "oracle",
     "optimal_paths": "oracle",
     "path_stats": "oracle",
-    "Observation": "sim",
     "SimEnv": "sim",
+    "SimObservation": "sim",
     "GRASS": "world",
     "PARKING": "world",
     "PAVEMENT": "world",
@@ -52,31 +49,20 @@ def __getattr__(name: str) -> Any:
 
 if TYPE_CHECKING:
     from datatools.synth.camera import Camera, CameraConfig, Exposure
-    from datatools.synth.oracle import (
-        DISTANCE_REWARD,
-        GRASS_REWARD,
-        SUNNY_REWARD,
-        cost_to_go,
-        optimal_path,
-        optimal_paths,
-        path_stats,
-    )
-    from datatools.synth.sim import Observation, SimEnv
+    from datatools.synth.oracle import cost_to_go, optimal_path, optimal_paths, path_stats
+    from datatools.synth.sim import SimEnv, SimObservation
     from datatools.synth.world import GRASS, PARKING, PAVEMENT, TERRAIN_NAMES, World, WorldConfig
 
 __all__ = [
-    "DISTANCE_REWARD",
     "GRASS",
-    "GRASS_REWARD",
     "PARKING",
     "PAVEMENT",
-    "SUNNY_REWARD",
     "TERRAIN_NAMES",
     "Camera",
     "CameraConfig",
     "Exposure",
-    "Observation",
     "SimEnv",
+    "SimObservation",
     "World",
     "WorldConfig",
     "cost_to_go",

@@ -4,20 +4,23 @@
 dataset the nodes came from (:class:`~planner.graph.storage.DatasetLink`). Each link is followed here,
 in one function, through the owning package's loader: :func:`open_run` (and :func:`load_model_for`, which
 checks the fingerprint) through ``planner.iql.run.load_run``, :func:`graph_dataset` through
-``datatools.dataset.Dataset``, :func:`graph_synth_source` through ``datatools.viz.find_synth_source``.
+``datatools.dataset.Dataset``, :func:`graph_synth_source` through ``datatools.synth.output.SynthOutput``.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from planner.graph.errors import GraphError
 from planner.graph.model import ValueModel
 from planner.graph.storage import Graph
+
+if TYPE_CHECKING:
+    from datatools.synth.output import SynthOutput
 
 
 def open_run(run_dir: str | Path) -> ValueModel:
@@ -55,15 +58,15 @@ def graph_dataset(graph: Graph) -> Any:
     return Dataset(path)
 
 
-def graph_synth_source(graph: Graph) -> Any:
+def graph_synth_source(graph: Graph) -> SynthOutput | None:
     """The ``revind synth`` output the graph's dataset was converted from, or None."""
-    from datatools.viz import find_synth_source
+    from datatools.synth.output import SynthOutput
 
     dataset = graph_dataset(graph)
-    return None if dataset is None else find_synth_source(dataset)
+    return None if dataset is None else SynthOutput.of_dataset(dataset)
 
 
-def true_node_positions(graph: Graph, synth: Any) -> np.ndarray | None:
+def true_node_positions(graph: Graph, synth: SynthOutput) -> np.ndarray | None:
     """(N, 2) true world metres of each node's frame from the synth ground truth (NaN where missing)."""
     import pyarrow.parquet as pq
 
@@ -95,7 +98,7 @@ def graph_node_truth(graph: Graph) -> np.ndarray | None:
     return true_node_positions(graph, synth) if synth is not None else None
 
 
-def find_world_file(graph: Graph, synth: Any = None) -> Path | None:
+def find_world_file(graph: Graph, synth: SynthOutput | None = None) -> Path | None:
     """The synthetic world a graph was built in: through graph.json's dataset, the synth output it was
     converted from, and the world most of the graph's nodes were recorded in. None for other graphs."""
     synth = synth if synth is not None else graph_synth_source(graph)

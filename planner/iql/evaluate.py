@@ -26,7 +26,6 @@ its input (on the synthetic worlds about two thirds of detour pairs are like tha
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,19 +37,14 @@ from scipy.stats import spearmanr
 from tqdm import tqdm
 
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE, PAPER_REWARDS
 from datatools.synth.errors import SynthInputError
 from planner.geometry import relative_goal
 from planner.iql.errors import RunError, TrainingInputError
 from planner.iql.frames_cache import frames_for
 from planner.iql.run import TrainedRun
-from planner.iql.sampler import DISTANCE_HEAD
 
 DETOUR_RATIO = 1.3
-ORACLE_REWARDS: dict[str, dict[str, float]] = {
-    "distance": {"base": -1.0},
-    "grass": {"base": -1.0, "grass": 0.75},
-    "sunny": {"base": -1.0, "sunny": 0.75},
-}
 
 
 @dataclass
@@ -122,9 +116,10 @@ def goal_in_view(goal_vec: np.ndarray, hfov_deg: float) -> np.ndarray:
     return np.abs(phi) <= hfov_deg / 2.0
 
 
-def sample_pairs(
+def sample_frame_pairs(
     gt: Mapping[str, np.ndarray], goals: int, starts_per_goal: int, min_rho: float, max_rho: float, seed: int = 0
 ) -> Pairs:
+    """Start/goal frame pairs: up to ``starts_per_goal`` starts ``min_rho..max_rho`` m from each goal, same world."""
     rng = np.random.default_rng(seed)
     xy = np.stack([gt["x"], gt["y"]], 1)
     n = len(xy)
@@ -153,10 +148,11 @@ class SynthWorlds:
     """The worlds of a ``revind synth`` output, each loaded once (with it the oracle graphs it caches)."""
 
     def __init__(self, synth_dir: Path) -> None:
-        manifest = json.loads((Path(synth_dir) / "synth.json").read_text())
-        self.files = {w["world_id"]: Path(synth_dir) / w["world_file"] for w in manifest["worlds"]}
-        hfov = manifest.get("camera", {}).get("hfov_deg")
-        self.hfov_deg: float | None = float(hfov) if hfov is not None else None
+        from datatools.synth.output import SynthOutput
+
+        output = SynthOutput.load(synth_dir)
+        self.files = output.world_paths()
+        self.hfov_deg: float | None = output.hfov_deg
         """The camera's horizontal field of view (None where synth.json does not record it)."""
         self._loaded: dict[str, Any] = {}
 
@@ -205,7 +201,7 @@ def sample_detour_pairs(
         world = worlds[str(gt["world_id"][g])]
         searched += 1
         try:
-            field = cost_to_go(world, xy[g], ORACLE_REWARDS["distance"], limit=_search_limit(max_rho))
+            field = cost_to_go(world, xy[g], PAPER_REWARDS[DISTANCE].terrain, limit=_search_limit(max_rho))
         except SynthInputError:  # a goal frame in collision, off the free space
             continue
         rc = world.world_to_cell(xy[near])
@@ -283,18 +279,18 @@ def evaluate_values(
     """
     synth_dir = Path(synth_dir)
     if rewards is None:
-        rewards = {h: h for h in run.head_names if h in ORACLE_REWARDS}
+        rewards = {h: h for h in run.head_names if h in PAPER_REWARDS}
     for head, oracle in rewards.items():
         if head not in run.head_names:
             raise RunError(f"no head {head!r}", path=run.run_dir, field="reward")
-        if oracle not in ORACLE_REWARDS:
+        if oracle not in PAPER_REWARDS:
             raise TrainingInputError(
-                f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(ORACLE_REWARDS)}"
+                f"unknown oracle reward {oracle!r}", field="reward", hint=f"one of {sorted(PAPER_REWARDS)}"
             )
     gt = ground_truth_for(dataset, synth_dir)
     max_rho = float(max_rho if max_rho is not None else run.max_training_rho)
     limit = _search_limit(max_rho)
-    pairs = sample_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
+    pairs = sample_frame_pairs(gt, goals, starts_per_goal, min_rho, max_rho, seed)
     worlds = SynthWorlds(synth_dir)
     detour_set, searched = sample_detour_pairs(
         synth_dir,
@@ -321,14 +317,14 @@ def evaluate_values(
     sets = {"random": pairs, "detour": detour_set}
     scored: dict[str, dict[str, np.ndarray]] = {}
     for name, ps in sets.items():
-        dist = oracle_costs(synth_dir, ps, ORACLE_REWARDS["distance"], progress, limit=limit, worlds=worlds)
+        dist = oracle_costs(synth_dir, ps, PAPER_REWARDS[DISTANCE].terrain, progress, limit=limit, worlds=worlds)
         scored[name] = {"distance": dist, "path_m": dist * _nominal_step()}
     for head, oracle in rewards.items():
         out: dict[str, Any] = {"oracle": oracle}
         for name, ps in sets.items():
-            cost = scored[name]["distance"] if oracle == "distance" else None
+            cost = scored[name]["distance"] if oracle == DISTANCE else None
             if cost is None:
-                cost = oracle_costs(synth_dir, ps, ORACLE_REWARDS[oracle], progress, limit=limit, worlds=worlds)
+                cost = oracle_costs(synth_dir, ps, PAPER_REWARDS[oracle].terrain, progress, limit=limit, worlds=worlds)
             path_m = scored[name]["path_m"]
             ok = np.isfinite(cost) & np.isfinite(path_m)
             f = feats[[row_of[int(r)] for r in ps.start]] if len(ps.start) else feats[:0]
@@ -336,7 +332,7 @@ def evaluate_values(
             rho = ps.rho
             if name == "random":
                 detour = ok & (path_m >= DETOUR_RATIO * rho)
-                reference = start_terrain_reference(ps, ORACLE_REWARDS[oracle], worlds)
+                reference = start_terrain_reference(ps, PAPER_REWARDS[oracle].terrain, worlds)
                 priced = ok.any() and np.ptp(reference[ok] / rho[ok]) > 0  # not where cost is uniform
                 reference_partial = partial_spearman(reference[ok], cost[ok], rho[ok]) if priced else float("nan")
                 out.update(
@@ -371,7 +367,7 @@ def evaluate_values(
                         }
                     )
         report["heads"][head] = out
-    report["distance_head_is"] = DISTANCE_HEAD
+    report["distance_head_is"] = DISTANCE
     return report
 
 
