@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -30,6 +29,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from datatools.atomic import atomic_dir, atomic_write_json
+from datatools.engines import completed_calls
 from datatools.synth.camera import Camera, Exposure
 from datatools.synth.collect import Drive, RoutePlanner, explore, traverse
 from datatools.synth.errors import OutputExistsError, SynthInputError
@@ -260,18 +260,10 @@ def _run_drives(tasks: list[tuple[str, str, int]], workers: int, show: bool) -> 
     """Every drive's result (drives too short to keep dropped), sorted by trajectory id."""
     results: list[dict] = []
     bar = tqdm(total=len(tasks), desc="drives", disable=not show)
-    if workers == 1 or len(tasks) <= 1:
-        for task in tasks:
-            r = _record_drive(task)
-            if r is not None:
-                results.append(r)
-            bar.update()
-    else:
-        with mp.get_context("fork").Pool(workers) as pool:
-            for r in pool.imap_unordered(_record_drive, tasks, chunksize=4):
-                if r is not None:
-                    results.append(r)
-                bar.update()
+    for _, r in completed_calls(_record_drive, [(task,) for task in tasks], workers):
+        if r is not None:
+            results.append(r)
+        bar.update()
     bar.close()
     results.sort(key=lambda r: r["traj_id"])
     return results
