@@ -17,6 +17,7 @@ from datatools.viz import (
     fit_map_zoom,
     recording_file,
 )
+from planner.graph.plan import DEFAULT_MAX_JOIN_M
 from planner.graph.storage import Graph, load_graph
 from planner.viz.layout import MAP_PANEL_PX, MapScale, graphs_blueprint
 from planner.viz.log import cost_scale, edge_cost_per_step, graph_view_bounds, log_graph, log_routes
@@ -55,7 +56,7 @@ def log_graphs(
     plans: Sequence[tuple[LatLon, LatLon]] = (),
     rewards: Sequence[str] | None = None,
     world: Any | str | Path | None = "auto",
-    max_join_m: float = 50.0,
+    max_join_m: float = DEFAULT_MAX_JOIN_M,
     overwrite: bool = False,
 ) -> GraphRecordingSummary:
     """Write a recording of graph directories, with the routes of ``plans`` (start, goal lat/lon pairs)

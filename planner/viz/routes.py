@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from planner.graph.errors import QueryError
+from planner.graph.plan import DEFAULT_MAX_JOIN_M
 from planner.graph.search import Planner, SearchConfig
 from planner.graph.storage import Graph
 
@@ -90,7 +91,11 @@ def routes_table(routes: Sequence[RouteSummary]) -> str:
 
 
 def plan_routes(
-    graph: Graph, plans: Sequence[tuple[LatLon, LatLon]], rewards: Sequence[str], *, max_join_m: float = 50.0
+    graph: Graph,
+    plans: Sequence[tuple[LatLon, LatLon]],
+    rewards: Sequence[str],
+    *,
+    max_join_m: float = DEFAULT_MAX_JOIN_M,
 ) -> list[RouteSummary]:
     """Routes for every (start, goal) pair under every reward (GPS joins, no images); an unanswerable
     query becomes a summary with ``error`` set rather than an exception, so the other routes still show."""
