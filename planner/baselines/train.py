@@ -89,6 +89,7 @@ def train_baseline(
         )
     resumed, rewards = directory.prepare(dataset, rewards, resume=resume, overwrite=overwrite)
     rewards = _check_rewards(method, rewards)
+    config = config.replace(phase2_steps=0)  # the policy trains its own encoder: one phase, end to end
     config.validate()
     if config.threads:
         torch.set_num_threads(int(config.threads))

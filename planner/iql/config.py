@@ -47,8 +47,8 @@ class IQLConfig:
     """Other goals are uniformly goal_min_steps..goal_max_steps frames ahead in the same trajectory."""
     collision_window: int = 2
     """A collision flag at frames t..t+collision_window makes the sample terminal with reward -C."""
-    collision_cost: float | None = None
-    """C; None = 1 / (1 - gamma), the return of never reaching the goal (the cpu preset sets 30: see there)."""
+    collision_cost: float = 100.0
+    """C: a crash within the window is terminal with reward -C; above :meth:`IQLConfig.collision_cost_floor`."""
     num_waypoints: int = 5
     """Action = the next num_waypoints positions (x, y) in the robot frame."""
     goal_source: str = "odometry"
@@ -64,7 +64,9 @@ class IQLConfig:
     """Target Q <- (1 - polyak) * target + polyak * Q after every step."""
     learning_rate: float = 3e-4  # Adam, every network
     batch_size: int = 256  # samples per update
-    steps: int = 1_000_000  # gradient updates
+    steps: int = 1_000_000  # gradient updates end to end (phase 1: the encoder learns)
+    phase2_steps: int = 0
+    """Phase 2: this many more updates of the heads and actors on cached crop features of the phase-1 encoder."""
 
     # -- frozen encoder (--encoder-from)
     feature_crops: int = 4
@@ -83,8 +85,28 @@ class IQLConfig:
         return (self.image_width, self.image_height)
 
     @property
-    def collision_penalty(self) -> float:
-        return float(self.collision_cost if self.collision_cost is not None else 1.0 / (1.0 - self.gamma))
+    def total_steps(self) -> int:
+        """Updates of both phases: the run is complete at this step."""
+        return self.steps + self.phase2_steps
+
+    def collision_cost_floor(self, k_max: float = 1.0) -> float:
+        """The largest discounted cost of a goal this config trains on: ``goal_max_steps`` ahead at ``k_max``
+        per step, ``k_max * (1 - γ^goal_max_steps) / (1 - γ)``. C must exceed it, or a crash would look no
+        worse than a far goal."""
+        return float(k_max * (1.0 - self.gamma**self.goal_max_steps) / (1.0 - self.gamma))
+
+    def check_collision_cost(self, k_max: float) -> None:
+        """Refuse a C at or below :meth:`collision_cost_floor` for rewards whose largest per-step cost is ``k_max``."""
+        from planner.iql.errors import TrainingInputError
+
+        floor = self.collision_cost_floor(k_max)
+        if not self.collision_cost > floor:
+            raise TrainingInputError(
+                f"collision cost {self.collision_cost:g} is not above {floor:.4g}, the discounted cost of a goal "
+                f"{self.goal_max_steps} steps ahead at k_max {k_max:.4g}",
+                field="collision_cost",
+                hint=f"pass --collision-cost above {floor:.4g}, or a smaller --goal-max-steps",
+            )
 
     def validate(self) -> None:
         from planner.iql.errors import TrainingInputError
@@ -97,6 +119,7 @@ class IQLConfig:
             (0.0 < self.polyak <= 1.0, "polyak", "must be in (0, 1]"),
             (self.batch_size >= 1, "batch_size", "must be positive"),
             (self.steps >= 0, "steps", "must be >= 0"),
+            (self.phase2_steps >= 0, "phase2_steps", "must be >= 0"),
             (self.goal_source in GOAL_SOURCES, "goal_source", f"one of {GOAL_SOURCES}"),
             (self.collision_window >= 0, "collision_window", "must be >= 0"),
             (self.num_waypoints >= 1, "num_waypoints", "must be >= 1"),
@@ -116,6 +139,8 @@ class IQLConfig:
         for k, v in data.items():
             if k in known:
                 kwargs[k] = tuple(v) if isinstance(v, list) else v
+        if kwargs.get("collision_cost", 0.0) is None:  # runs recorded when None meant 1 / (1 - gamma)
+            kwargs["collision_cost"] = 1.0 / (1.0 - float(kwargs.get("gamma", cls.gamma)))
         return cls(**kwargs)
 
     def replace(self, **changes: Any) -> IQLConfig:
@@ -123,7 +148,10 @@ class IQLConfig:
 
 
 def paper_preset() -> IQLConfig:
-    """The paper / released code: Impala 16/32/32 x 2 blocks on 48x64, batch 256, Polyak 0.005."""
+    """The paper / released code: Impala 16/32/32 x 2 blocks on 48x64, batch 256, Polyak 0.005.
+
+    Collision cost C = 100, above the cost of its farthest goal (50 steps ahead: 39.5 at k = 1).
+    """
     return IQLConfig(preset="paper")
 
 
@@ -134,11 +162,9 @@ def cpu_preset() -> IQLConfig:
     ahead, so that steps x polyak = 120 ≥ 25 (values propagate over the whole goal horizon). One torch
     thread: with two, torch spins on a loaded 2-core machine.
 
-    Collision cost C = 30 rather than the default 1 / (1 - γ) = 100: a crash still costs more than any
-    goal this preset trains on (at most ``(1 - γ^25) / (1 - γ)`` = 22.2 under −1 per step), but the rare
-    −C targets no longer dominate the critic of small batches and, through the shared encoder, drag the
-    values down over training. ``revind eval-values`` and ``tests/benchmarks/bench_values.py`` measure
-    the value ranking these choices give.
+    Collision cost C = 30: it must exceed the cost of the farthest goal trained on (25 steps ahead:
+    ``(1 - γ^25) / (1 - γ)`` = 22.2 at k = 1). ``python tests/benchmarks/bench_values.py OUT
+    --collision-cost 30 50 100`` measures the value ranking per C.
     """
     return IQLConfig(
         encoder_channels=(8, 16, 16),

@@ -2,14 +2,16 @@
 
 :func:`train_in` runs a learner in a run directory: it resumes from ``checkpoint.pt`` (the learner's state
 and the metrics rows so far) or starts a new ``run.json``, and each checkpoint saves the learner, the
-metrics and the run's step and status together.
+metrics and the run's step and status together. A run is a sequence of :class:`Phase` s over one step
+count (IQL: end to end, then heads on cached features); a resumed run goes on in the phase of its step.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from tqdm import tqdm
@@ -31,6 +33,17 @@ class Learner(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class Phase:
+    """Updates up to step ``end`` on the batches that ``batches()`` returns when the phase starts."""
+
+    end: int
+    batches: Callable[[], Callable[[int], TorchBatch]]
+    """Called once, at the phase's first step of this process (so it may depend on the earlier phases)."""
+    features_given: bool = False
+    desc: str = "training"
 
 
 def run_updates(
@@ -108,7 +121,34 @@ def train_in(
     desc: str = "training",
 ) -> None:
     """Train ``learner`` in ``directory`` up to ``learner.config.steps`` (or ``stop_after`` more steps)."""
+    phase = Phase(learner.config.steps, lambda: batch_at, features_given, desc)
+    train_phases(
+        directory,
+        learner,
+        [phase],
+        resumed=resumed,
+        new_meta=new_meta,
+        resume=resume,
+        stop_after=stop_after,
+        progress=progress,
+    )
+
+
+def train_phases(
+    directory: RunDir,
+    learner: Learner,
+    phases: Sequence[Phase],
+    *,
+    resumed: RunMeta | None,
+    new_meta: Callable[[], RunMeta],
+    resume: bool,
+    stop_after: int | None,
+    progress: bool = False,
+) -> None:
+    """Train ``learner`` in ``directory`` through ``phases`` (or ``stop_after`` more steps); the run is
+    complete at the last phase's end."""
     config = learner.config
+    total = phases[-1].end if phases else 0
     start, rows, meta = _resume_or_start(directory, learner, resumed, new_meta, resume)
     metrics = MetricsLog(directory.metrics_path, rows)
 
@@ -116,22 +156,28 @@ def train_in(
         directory.save_checkpoint({"step": step, "learner": learner.state_dict(), "metrics": json.dumps(metrics.rows)})
         metrics.write()
         meta.step = step
-        meta.status = "complete" if step >= config.steps else "training"
+        meta.status = "complete" if step >= total else "training"
         meta.config_json = config.to_json()
         directory.write_meta(meta)
 
-    end = config.steps if stop_after is None else min(config.steps, start + stop_after)
-    for _ in run_updates(
-        learner,
-        batch_at,
-        start,
-        end,
-        features_given=features_given,
-        metrics=metrics,
-        on_checkpoint=checkpoint,
-        progress=progress,
-        desc=desc,
-    ):
-        pass
+    end = total if stop_after is None else min(total, start + stop_after)
+    first = start
+    for phase in phases:
+        phase_end = min(phase.end, end)
+        if phase_end <= first:
+            continue
+        for _ in run_updates(
+            learner,
+            phase.batches(),
+            first,
+            phase_end,
+            features_given=phase.features_given,
+            metrics=metrics,
+            on_checkpoint=checkpoint,
+            progress=progress,
+            desc=phase.desc,
+        ):
+            pass
+        first = phase_end
     if end == start:
         checkpoint(start)

@@ -7,7 +7,8 @@ Per sample, a frame ``t`` (with a next frame ``t+1`` in its trajectory) and a go
 * otherwise the goal is ``goal_min_steps..goal_max_steps`` frames ahead (uniform; ``t`` is drawn among the
   frames that have at least ``goal_min_steps`` frames after them): reward ``r(s_t)``, mask 1;
 * a collision flag anywhere in frames ``t..t+collision_window`` makes it terminal with reward ``-C``
-  instead (``C = 1/(1-γ)`` by default; never 0, so a crash never looks like arriving).
+  instead (``C`` above the cost of the farthest goal, :meth:`IQLConfig.collision_cost_floor`; never 0, so a
+  crash never looks like arriving).
 
 Goals are ``[sin φ, cos φ, ρ]`` in the robot frame at ``t`` (``goal``) and at ``t+1`` (``next_goal``, for
 ``V(s', g)``); the action is the next ``num_waypoints`` positions in the robot frame at ``t``, flattened
@@ -191,7 +192,7 @@ class GoalSampler:
         collided = self.collision_ahead[t]
         reward = self.reward_table[t].copy()
         reward[reached] = 0.0
-        reward[collided] = -cfg.collision_penalty
+        reward[collided] = -cfg.collision_cost
         mask = (~(reached | collided)).astype(np.float32)
         return RelabelledBatch(
             frame=t,

@@ -79,7 +79,7 @@ def test_collision_within_two_steps_is_terminal_with_minus_c() -> None:
     b = sampler.sample(np.random.default_rng(2), 5000)
     hit = np.isin(b.frame, [8, 9, 10])
     assert hit.any() and (b.collided == hit).all()
-    assert (b.reward[hit] == -100.0).all() and (b.mask[hit] == 0).all()  # C = 1 / (1 - 0.99)
+    assert (b.reward[hit] == -100.0).all() and (b.mask[hit] == 0).all()  # the paper preset's C
     assert not (b.reward[hit] == 0).any()  # a collision never looks like arriving, even when reached
     assert b.collision_fraction == pytest.approx(hit.mean())
 

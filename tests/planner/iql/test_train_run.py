@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import torch
 
+from datatools.paper_rewards import PAPER_REWARDS
 from planner.geometry import relative_goal, steps_from_value
-from planner.iql.config import IQLConfig, cpu_preset, paper_preset
+from planner.iql.config import PRESETS, IQLConfig, cpu_preset, paper_preset, preset
+from planner.iql.errors import TrainingInputError
 from planner.iql.frames_cache import cache_path, decode_frame, frames_for
 from planner.iql.run import load_run
 from planner.iql.train import train
@@ -39,6 +41,8 @@ TINY = [
     "10",
     "--threads",
     "1",
+    "--phase2-steps",
+    "0",
     "--no-progress",
 ]
 
@@ -56,6 +60,7 @@ def tiny_config(**changes) -> IQLConfig:
         checkpoint_every=10,
         threads=1,
         steps=20,
+        phase2_steps=0,
     )
     return cfg.replace(**changes)
 
@@ -83,10 +88,27 @@ def test_presets_keep_the_paper_values_and_the_cpu_bounds() -> None:
     assert paper.polyak == 0.005 and paper.gamma == 0.99 and paper.expectile == 0.9 and paper.learning_rate == 3e-4
     assert paper.image_size == (64, 48) and paper.crop_pad == 4 and paper.goal_max_steps == 50
     assert cpu.goal_max_steps <= 25 and cpu.steps * cpu.polyak >= cpu.goal_max_steps
-    assert paper.collision_penalty == pytest.approx(100.0)
-    # cpu: a crash still costs more than reaching any goal it trains on (−1 per step, goal_max_steps away).
-    worst_goal = (1 - cpu.gamma**cpu.goal_max_steps) / (1 - cpu.gamma)
-    assert worst_goal < cpu.collision_penalty < paper.collision_penalty
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_preset_prices_a_crash_above_its_farthest_goal(name: str) -> None:
+    config = preset(name)
+    k_max = max(-reward.base - sum(min(w, 0.0) for _, w in reward.weights) for reward in PAPER_REWARDS.values())
+    worst_goal = k_max * (1 - config.gamma**config.goal_max_steps) / (1 - config.gamma)
+    assert config.collision_cost_floor(k_max) == pytest.approx(worst_goal)
+    assert config.collision_cost > worst_goal
+    config.check_collision_cost(k_max)
+
+
+def test_a_collision_cost_at_or_below_the_bound_is_refused() -> None:
+    config = cpu_preset()
+    floor = config.collision_cost_floor(1.0)
+    config.replace(collision_cost=floor * 1.001).check_collision_cost(1.0)
+    for cost in (floor, 20.0, 10.0):
+        with pytest.raises(TrainingInputError, match="collision_cost"):
+            config.replace(collision_cost=cost).check_collision_cost(1.0)
+    with pytest.raises(TrainingInputError):
+        config.check_collision_cost(1.5)  # a reward costing up to 1.5 per step needs C above 33.3
 
 
 def test_train_cli_writes_a_complete_run(dataset, tmp_path: Path, capsys) -> None:
@@ -133,6 +155,11 @@ def test_user_errors_are_one_line(dataset, tmp_path: Path, capsys) -> None:
     assert rc == 1 and "built-in" in capsys.readouterr().err
     rc = main(["train", str(dataset.path), "--reward", "grass", "-o", str(tmp_path / "r3"), "--gamma", "1.5", *TINY])
     assert rc == 1 and "gamma" in capsys.readouterr().err
+    low = ["--collision-cost", "7", "--goal-max-steps", "8"]  # a goal 8 steps ahead at k = 1 costs 7.73
+    rc = main(["train", str(dataset.path), "--reward", "grass", "-o", str(tmp_path / "r4"), *TINY, *low])
+    err = capsys.readouterr().err
+    assert rc == 1 and "collision_cost" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r4" / "run.json").exists()
 
 
 def test_run_api_evaluates_heads_on_feature_goal_rows(dataset, tmp_path: Path) -> None:
@@ -180,6 +207,30 @@ def test_training_is_deterministic_and_resumes_exactly(dataset, tmp_path: Path) 
     assert [r["grass/q_loss"] for r in rows_a] == [r["grass/q_loss"] for r in rows_c]
     other = train(dataset.path, ["grass"], tmp_path / "d", cfg.replace(seed=1))
     assert not same_state(model_state(a), model_state(other))
+
+
+def test_phase_two_trains_heads_on_the_phase_one_encoder_and_resumes_exactly(dataset, tmp_path: Path) -> None:
+    cfg = tiny_config(steps=10, phase2_steps=15, feature_crops=2)
+    whole = train(dataset.path, ["grass"], tmp_path / "whole", cfg)
+    meta = json.loads((whole / "run.json").read_text())
+    assert meta["status"] == "complete" and meta["step"] == 25
+    rows = list(csv.DictReader((whole / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [5, 10, 15, 20, 25]
+    phase1 = train(dataset.path, ["grass"], tmp_path / "p1", cfg, stop_after=10)
+    assert json.loads((phase1 / "run.json").read_text())["status"] == "training"
+    after_1, after_2 = model_state(phase1), model_state(whole)
+    encoder = [k for k in after_1 if k.startswith("encoder.")]
+    assert encoder and all(torch.equal(after_1[k], after_2[k]) for k in encoder)  # frozen in phase 2
+    assert not all(torch.equal(after_1[k], after_2[k]) for k in after_1 if k.startswith("heads."))
+    assert list((dataset.path / ".cache").glob("features-*.npy"))
+    # Killed at the phase boundary and inside phase 2: the resumed run is the uninterrupted one.
+    train(dataset.path, ["grass"], phase1, cfg, resume=True, stop_after=7)
+    assert json.loads((phase1 / "run.json").read_text())["step"] == 17
+    train(dataset.path, ["grass"], phase1, cfg, resume=True)
+    assert same_state(model_state(phase1), after_2)
+    # Phase 2 is what the extra steps buy: the same run without it stops at the phase-1 weights.
+    alone = train(dataset.path, ["grass"], tmp_path / "alone", cfg.replace(phase2_steps=0))
+    assert same_state(model_state(alone), after_1)
 
 
 def test_frozen_encoder_trains_new_heads_only(dataset, tmp_path: Path) -> None:
