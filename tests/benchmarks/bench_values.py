@@ -1,7 +1,7 @@
 """Value quality on the synthetic benchmark set, in one run: −V beside ρ for every run asked for.
 
     python tests/benchmarks/bench_values.py OUT [--synth-preset bench] [--collision-cost 30 100] [--seeds 0 1]
-                                                [--steps N] [--summary-only]
+                                                [--steps N] [--phase2-steps N] [--summary-only]
 
 Stages under ``OUT``, each reused when its output exists (so a killed run resumes, and more seeds or costs
 can be added later): ``synth/`` (``revind synth --preset bench``), three datasets (``train``: the training
@@ -13,13 +13,16 @@ traversals; ``hx``: the held-out exploration, frames beside obstacles), one ``cp
 Prints, per run and held-out set, for every head: the partial Spearman of −V with the oracle cost given ρ
 (target >= 0.5) beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup) and
 their ratio, the within-ρ-bin Spearman, and on the detour set (oracle path >= 1.3x the straight line) −V's
-Spearman beside ρ's and the margin (target: +0.15); then the mean and range over seeds per collision cost.
+Spearman beside ρ's and the margin (target: +0.15); then the mean and range over seeds per collision cost;
+then per run the training time and steps/s of phase 1 (end to end) and phase 2 (cached features), from
+its metrics.
 Timing: bench synth ~6.5 min, each run ~7 min plus ~3 min of evaluation on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import time
@@ -71,12 +74,15 @@ def prepare(out: Path, synth_preset: str, started: float) -> None:
             cli(["reward", str(train), "--name", label, "--spec", PAPER_REWARDS[label].expression])
 
 
-def run_name(cost: float, seed: int, steps: int | None) -> str:
-    return f"C{cost:g}_s{seed}" + (f"_{steps}" if steps else "")
+def run_name(cost: float, seed: int, steps: int | None, phase2_steps: int | None = None) -> str:
+    name = f"C{cost:g}_s{seed}" + (f"_{steps}" if steps else "")
+    return name + (f"_p{phase2_steps}" if phase2_steps is not None else "")
 
 
-def train_and_evaluate(out: Path, cost: float, seed: int, steps: int | None, started: float) -> Path:
-    run_dir = out / "runs" / run_name(cost, seed, steps)
+def train_and_evaluate(
+    out: Path, cost: float, seed: int, steps: int | None, phase2_steps: int | None, started: float
+) -> Path:
+    run_dir = out / "runs" / run_name(cost, seed, steps, phase2_steps)
     status = json.loads((run_dir / "run.json").read_text())["status"] if (run_dir / "run.json").is_file() else None
     if status != "complete":
         log(f"train {run_dir.name}", started)
@@ -84,6 +90,7 @@ def train_and_evaluate(out: Path, cost: float, seed: int, steps: int | None, sta
         argv += ["--preset", "cpu", "--collision-cost", str(cost), "--seed", str(seed), "--no-progress"]
         argv += ["--resume"] if status == "training" else ["--overwrite"]
         argv += ["--steps", str(steps)] if steps else []
+        argv += ["--phase2-steps", str(phase2_steps)] if phase2_steps is not None else []
         cli(argv)
     for name in EVAL_SETS:
         report_file = run_dir / f"eval_{name}.json"
@@ -121,6 +128,28 @@ def summarize(run_dirs: list[Path]) -> None:
     for (cost, frames, head), values in sorted(by_cost.items()):
         v = np.asarray(values)
         print(f"{cost:<12} {frames:<7} {head:<9} {v.mean():6.3f} [{v.min():.3f}, {v.max():.3f}]  ({len(v)} seeds)")
+    print("\ntraining per phase (from metrics.csv; feature caching not counted)")
+    for run_dir in run_dirs:
+        print(f"{run_dir.name:<20} {phase_timing(run_dir)}")
+
+
+def phase_timing(run_dir: Path) -> str:
+    """Steps, seconds and steps/s of each phase, from the metrics rows' interval rates."""
+    config = json.loads((run_dir / "run.json").read_text())["config"]
+    phase1_end = config["steps"]
+    totals = {"phase 1": [0, 0.0], "phase 2": [0, 0.0]}
+    previous = 0
+    for row in csv.DictReader((run_dir / "metrics.csv").open()):
+        step = int(row["step"])
+        total = totals["phase 1" if step <= phase1_end else "phase 2"]
+        total[0] += step - previous
+        total[1] += (step - previous) / float(row["steps_per_s"])
+        previous = step
+    return "; ".join(
+        f"{label}: {steps} steps in {seconds:6.1f} s ({steps / seconds:6.1f} steps/s)"
+        for label, (steps, seconds) in totals.items()
+        if steps
+    )
 
 
 def main() -> int:
@@ -130,6 +159,7 @@ def main() -> int:
     parser.add_argument("--collision-cost", type=float, nargs="+", default=[30.0, 100.0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the cpu preset's)")
+    parser.add_argument("--phase2-steps", type=int, default=None, help="phase-2 steps (default: the cpu preset's)")
     parser.add_argument("--summary-only", action="store_true", help="print what OUT/runs already holds")
     args = parser.parse_args()
     started = time.perf_counter()
@@ -140,7 +170,7 @@ def main() -> int:
     else:
         prepare(args.out, args.synth_preset, started)
         run_dirs = [
-            train_and_evaluate(args.out, cost, seed, args.steps, started)
+            train_and_evaluate(args.out, cost, seed, args.steps, args.phase2_steps, started)
             for cost in args.collision_cost
             for seed in args.seeds
         ]
