@@ -211,7 +211,7 @@ def add_config_flags(
     base: Any = None,
     skip: Iterable[str] = (),
     aliases: Mapping[str, Sequence[str]] | None = None,
-    choices: Mapping[str, Sequence[Any]] | None = None,
+    choices: Mapping[str, Iterable[Any]] | None = None,
     title: str | None = None,
     prefix: str = "",
     types: Mapping[str, Callable[[str], Any]] | None = None,

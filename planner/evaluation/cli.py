@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from datatools.commandline import CommandGroup, add_config_flags, config_from_args
 from planner.evaluation.errors import EvaluationError
@@ -86,7 +86,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     sites, run = sites_from_args(args)
     train_dataset = args.train or (str(Path(args.demo_dir) / "train") if args.demo_dir else None)
-    chosen = {"methods": tuple(args.method)} if args.method else {}
+    chosen: dict[str, Any] = {"methods": tuple(args.method)} if args.method else {}
     if args.reward:
         chosen["rewards"] = tuple(args.reward)
     settings = config_from_args(EvalSettings, args, base=PRESETS[args.preset], **chosen)
