@@ -13,10 +13,7 @@ than with entries 0..T-1 or 2..T+1 (tests/datatools/test_recon.py).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
-import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,12 +21,12 @@ from typing import Any
 import h5py
 import numpy as np
 import pyarrow as pa
-from tqdm import tqdm
 
-from datatools import images
-from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter, image_digests
-from datatools.engines import LOCAL, EngineConfig, ray_map
-from datatools.errors import InputError, OutputExistsError, RevindError
+from datatools import conversion, images
+from datatools.conversion import Sink, SourceLayout, check_output, find_sources, fixed_list_array
+from datatools.dataset import image_digests
+from datatools.engines import LOCAL, EngineConfig
+from datatools.errors import InputError, RevindError
 from datatools.world_frame import FusionConfig, trajectory_world_frame, world_columns
 
 REQUIRED_KEYS = (
@@ -52,33 +49,22 @@ class ReconOptions:
     world_frame: FusionConfig = FusionConfig()
 
 
-def find_sources(sources: Iterable[str | Path]) -> list[Path]:
-    """The .hdf5 files named or found (recursively) under the named folders, sorted by trajectory id."""
-    files: list[Path] = []
-    for src in sources:
-        p = Path(src)
-        if p.suffix.lower() in BAG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file()):
-            raise InputError(
-                "is a ROS bag, not a RECON HDF5 file", path=p, hint=f"convert it with `revind convert bag {p}`"
-            )
-        if p.is_dir():
-            files += sorted(q for q in p.rglob("*") if q.suffix.lower() in (".hdf5", ".h5") and q.is_file())
-        elif p.is_file():
-            files.append(p)
-        else:
-            raise InputError("no such file or folder", path=p, hint="pass .hdf5 files or folders of them")
-    if not files:
-        raise InputError("no .hdf5 files found", path=", ".join(map(str, sources)))
-    by_id: dict[str, Path] = {}
-    for f in files:
-        if f.stem in by_id and by_id[f.stem].resolve() != f.resolve():
-            raise InputError(
-                f"two sources share the trajectory id {f.stem!r} (also {by_id[f.stem]})",
-                path=f,
-                hint="convert them into separate datasets",
-            )
-        by_id[f.stem] = f
-    return [by_id[k] for k in sorted(by_id)]
+def _refuse_bag(path: Path) -> InputError | None:
+    if path.suffix.lower() in BAG_SUFFIXES or (path.is_dir() and (path / "metadata.yaml").is_file()):
+        return InputError(
+            "is a ROS bag, not a RECON HDF5 file", path=path, hint=f"convert it with `revind convert bag {path}`"
+        )
+    return None
+
+
+LAYOUT = SourceLayout(
+    error=InputError,
+    is_file=lambda p: p.suffix.lower() in (".hdf5", ".h5"),
+    refuse=_refuse_bag,
+    missing_hint="pass .hdf5 files or folders of them",
+    none_found="no .hdf5 files found",
+)
+"""RECON sources: .hdf5/.h5 files, named or found under folders; one file is one trajectory (its stem)."""
 
 
 def step_times(aligning_times: np.ndarray, num_steps: int, path: Path) -> np.ndarray:
@@ -133,9 +119,30 @@ def _optional(
     return np.full(shape, fill)
 
 
-def _fixed_list(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
-    flat = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), width)
+@dataclass
+class _ReconRecord:
+    """The arrays of one RECON file that its frames are made of, as stored (one entry per step)."""
+
+    jpegs: list[bytes]
+    stamps: np.ndarray
+    latlong: np.ndarray
+    fixed: np.ndarray
+    position: np.ndarray
+    yaw: np.ndarray
+    cmd_lin: np.ndarray
+    cmd_ang: np.ndarray
+    coll_any: np.ndarray
+    collisions: dict[str, np.ndarray]
+    altitude: np.ndarray
+    compass: np.ndarray
+    """RECON's compass bearing: radians clockwise from north."""
+    illuminance: np.ndarray
+    odo_lin: np.ndarray
+    odo_ang: np.ndarray
+    imu_gyro: np.ndarray
+    imu_acc: np.ndarray
+    lidar: np.ndarray
+    rollout: int
 
 
 def read_trajectory(
@@ -155,142 +162,122 @@ def read_trajectory(
             hint="the file is truncated or not HDF5; re-download it or pass --on-error skip",
         ) from err
     with h5:
-        index = _index(h5)
-        image_key = CAMERAS[options.camera]
-        if image_key not in index:
-            raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
-        raw_images = index[image_key][()]
-        n = len(raw_images)
-        if n == 0:
-            raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
-
-        def required(key: str) -> np.ndarray:
-            return _read(index, key, path, n, image_key)
-
-        latlong = required("gps/latlong")
-        fixed = required("gps/is_fixed").astype(bool)
-        position = required("jackal/position")
-        yaw = required("jackal/yaw").astype(np.float64)
-        cmd_lin = required("commands/linear_velocity")
-        cmd_ang = required("commands/angular_velocity")
-        coll_any = required("collision/any").astype(bool)
-        if "aligning_times" not in h5.attrs:
-            raise InputError("missing root attribute", path=path, field="aligning_times")
-        stamps = step_times(h5.attrs["aligning_times"], n, path)
-        jpegs: list[bytes] = []
-        for i in range(n):
-            # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
-            b = bytes(raw_images[i])
-            if not images.is_jpeg(b):
-                raise InputError(
-                    f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
-                    path=path,
-                    field=image_key,
-                    hint="images must be JPEG; pass --on-error skip to leave this file out",
-                )
-            jpegs.append(b)
-        collisions = {k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS}
-        altitude = _optional(index, "gps/altitude", n)
-        compass = _optional(index, "imu/compass_bearing", n).astype(np.float64)
-        illuminance = _optional(index, "android/illuminance", n)
-        odo_lin = _optional(index, "jackal/linear_velocity", n)
-        odo_ang = _optional(index, "jackal/angular_velocity", n)
-        imu_gyro = _optional(index, "imu/angular_velocity", n, width=3)
-        imu_acc = _optional(index, "imu/linear_acceleration", n, width=3)
-        lidar = _optional(index, "lidar", n, width=360)
-        rollout = int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0])
-
-    lat = np.where(fixed, latlong[:, 0], np.nan).astype(np.float64)
-    lon = np.where(fixed, latlong[:, 1], np.nan).astype(np.float64)
-    x = position[:, 0].astype(np.float64)
-    y = position[:, 1].astype(np.float64)
+        record = _read_record(h5, path, CAMERAS[options.camera])
+    lat = np.where(record.fixed, record.latlong[:, 0], np.nan).astype(np.float64)
+    lon = np.where(record.fixed, record.latlong[:, 1], np.nan).astype(np.float64)
+    x = record.position[:, 0].astype(np.float64)
+    y = record.position[:, 1].astype(np.float64)
     # RECON's compass bearing is clockwise from north (radians); ENU heading is counter-clockwise from east.
-    compass_enu = np.pi / 2 - compass
-    world = trajectory_world_frame(stamps, lat, lon, x, y, yaw, compass_enu, options.world_frame)
-    traj_id = path.stem
-    columns: dict[str, pa.Array] = {
-        "traj_id": pa.array([traj_id] * n, pa.string()),
+    compass_enu = np.pi / 2 - record.compass
+    world = trajectory_world_frame(record.stamps, lat, lon, x, y, record.yaw, compass_enu, options.world_frame)
+    columns = {
+        **_frames_columns(path, record, lat, lon, x, y),
+        **world_columns(world),
+        **_extra_columns(path, record),
+    }
+    return pa.table(columns), world.summary, image_digests(record.jpegs)
+
+
+def _read_record(h5: h5py.File, path: Path, image_key: str) -> _ReconRecord:
+    """Every array a frame needs, checked: the required ones present with one entry per image."""
+    index = _index(h5)
+    if image_key not in index:
+        raise InputError("missing required key", path=path, field=image_key, hint="try the other --camera")
+    raw_images = index[image_key][()]
+    n = len(raw_images)
+    if n == 0:
+        raise InputError("empty trajectory (0 steps)", path=path, field=image_key, hint="skip this file")
+
+    def required(key: str) -> np.ndarray:
+        return _read(index, key, path, n, image_key)
+
+    latlong = required("gps/latlong")
+    fixed = required("gps/is_fixed").astype(bool)
+    position = required("jackal/position")
+    yaw = required("jackal/yaw").astype(np.float64)
+    cmd_lin = required("commands/linear_velocity")
+    cmd_ang = required("commands/angular_velocity")
+    coll_any = required("collision/any").astype(bool)
+    if "aligning_times" not in h5.attrs:
+        raise InputError("missing root attribute", path=path, field="aligning_times")
+    return _ReconRecord(
+        stamps=step_times(h5.attrs["aligning_times"], n, path),
+        jpegs=_jpegs(raw_images, path, image_key),
+        latlong=latlong,
+        fixed=fixed,
+        position=position,
+        yaw=yaw,
+        cmd_lin=cmd_lin,
+        cmd_ang=cmd_ang,
+        coll_any=coll_any,
+        collisions={k: _optional(index, f"collision/{k}", n, False).astype(bool) for k in COLLISION_KINDS},
+        altitude=_optional(index, "gps/altitude", n),
+        compass=_optional(index, "imu/compass_bearing", n).astype(np.float64),
+        illuminance=_optional(index, "android/illuminance", n),
+        odo_lin=_optional(index, "jackal/linear_velocity", n),
+        odo_ang=_optional(index, "jackal/angular_velocity", n),
+        imu_gyro=_optional(index, "imu/angular_velocity", n, width=3),
+        imu_acc=_optional(index, "imu/linear_acceleration", n, width=3),
+        lidar=_optional(index, "lidar", n, width=360),
+        rollout=int(np.asarray(h5.attrs.get("rollout_number", -1)).ravel()[0]),
+    )
+
+
+def _jpegs(raw_images: np.ndarray, path: Path, image_key: str) -> list[bytes]:
+    """The stored images as JPEG bytes; anything that is not a JPEG is an error naming its step."""
+    jpegs: list[bytes] = []
+    for i in range(len(raw_images)):
+        # numpy strips the trailing NULs of fixed-length bytes; a JPEG ends in FFD9, so nothing is lost.
+        b = bytes(raw_images[i])
+        if not images.is_jpeg(b):
+            raise InputError(
+                f"step {i} is not a JPEG (starts {b[:4].hex() or 'empty'})",
+                path=path,
+                field=image_key,
+                hint="images must be JPEG; pass --on-error skip to leave this file out",
+            )
+        jpegs.append(b)
+    return jpegs
+
+
+def _frames_columns(
+    path: Path, record: _ReconRecord, lat: np.ndarray, lon: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> dict[str, pa.Array]:
+    """The dataset's required columns but the world frame's, in the dataset's column order."""
+    n = len(record.jpegs)
+    return {
+        "traj_id": pa.array([path.stem] * n, pa.string()),
         "step": pa.array(np.arange(n, dtype=np.int32)),
-        "timestamp": pa.array(stamps, pa.float64()),
-        "image": pa.array(jpegs, pa.binary()),
+        "timestamp": pa.array(record.stamps, pa.float64()),
+        "image": pa.array(record.jpegs, pa.binary()),
         "lat": pa.array(lat),
         "lon": pa.array(lon),
         "x": pa.array(x),
         "y": pa.array(y),
-        "yaw": pa.array(yaw),
-        "linear_velocity": pa.array(cmd_lin.astype(np.float32)),
-        "angular_velocity": pa.array(cmd_ang.astype(np.float32)),
-        "collision": pa.array(coll_any),
-        **world_columns(world),
-        "gps_altitude": pa.array(altitude.astype(np.float64)),
-        "gps_is_fixed": pa.array(fixed),
-        "compass_bearing": pa.array(compass),
-        "illuminance": pa.array(illuminance.astype(np.float32)),
-        **{f"collision_{k}": pa.array(v) for k, v in collisions.items()},
-        "odom_linear_velocity": pa.array(odo_lin.astype(np.float32)),
-        "odom_angular_velocity": pa.array(odo_ang.astype(np.float32)),
-        "imu_angular_velocity": _fixed_list(imu_gyro, 3),
-        "imu_linear_acceleration": _fixed_list(imu_acc, 3),
-        "lidar": _fixed_list(lidar, 360),
-        "source_file": pa.array([path.name] * n, pa.string()),
-        "rollout_number": pa.array(np.full(n, rollout, np.int32)),
+        "yaw": pa.array(record.yaw),
+        "linear_velocity": pa.array(record.cmd_lin.astype(np.float32)),
+        "angular_velocity": pa.array(record.cmd_ang.astype(np.float32)),
+        "collision": pa.array(record.coll_any),
     }
-    return pa.table(columns), world.summary, image_digests(jpegs)
 
 
-def _read_or_error(path: Path, options: ReconOptions) -> tuple[pa.Table, dict[str, Any], list[bytes]] | RevindError:
-    try:
-        return read_trajectory(path, options)
-    except RevindError as err:
-        return err
-    except Exception as err:  # noqa: BLE001 - any unreadable file is reported, never a traceback
-        return InputError(f"cannot be read ({type(err).__name__}: {err})", path=path)
-
-
-def first_fix(files: Sequence[Path]) -> tuple[float, float] | None:
-    """The first GPS fix of the first file that has one: the dataset's origin for east/north."""
-    for f in files:
-        try:
-            with h5py.File(f, "r") as h:
-                latlong = h["gps/latlong"][()]
-                fixed = h["gps/is_fixed"][()].astype(bool)
-        except (OSError, KeyError):
-            continue
-        ok = fixed & np.isfinite(latlong).all(axis=1) if len(fixed) == len(latlong) else np.zeros(0, bool)
-        if ok.any():
-            i = int(np.argmax(ok))
-            return float(latlong[i, 0]), float(latlong[i, 1])
-    return None
-
-
-_progress_queue: Any = None
-
-
-def _init_worker(queue: Any) -> None:
-    global _progress_queue
-    _progress_queue = queue
-
-
-def _convert_segment(
-    files: Sequence[Path], segment: ShardSequenceWriter, options: ReconOptions, on_error: str
-) -> tuple[SegmentResult, list[tuple[str, str]]]:
-    """Convert a contiguous run of files into one segment of shards (runs in a worker process)."""
-    skipped: list[tuple[str, str]] = []
-    try:
-        for f in files:
-            result = _read_or_error(f, options)
-            if isinstance(result, RevindError):
-                if on_error != "skip":
-                    raise result
-                skipped.append((str(f), result.one_line()))
-            else:
-                segment.add_trajectory(*result)
-            if _progress_queue is not None:
-                _progress_queue.put(1)
-        return segment.close(), skipped
-    except BaseException:
-        segment.abort()
-        raise
+def _extra_columns(path: Path, record: _ReconRecord) -> dict[str, pa.Array]:
+    """The columns only RECON files have, after the world frame's."""
+    n = len(record.jpegs)
+    return {
+        "gps_altitude": pa.array(record.altitude.astype(np.float64)),
+        "gps_is_fixed": pa.array(record.fixed),
+        "compass_bearing": pa.array(record.compass),
+        "illuminance": pa.array(record.illuminance.astype(np.float32)),
+        **{f"collision_{k}": pa.array(v) for k, v in record.collisions.items()},
+        "odom_linear_velocity": pa.array(record.odo_lin.astype(np.float32)),
+        "odom_angular_velocity": pa.array(record.odo_ang.astype(np.float32)),
+        "imu_angular_velocity": fixed_list_array(record.imu_gyro, 3),
+        "imu_linear_acceleration": fixed_list_array(record.imu_acc, 3),
+        "lidar": fixed_list_array(record.lidar, 360),
+        "source_file": pa.array([path.name] * n, pa.string()),
+        "rollout_number": pa.array(np.full(n, record.rollout, np.int32)),
+    }
 
 
 RUN_BYTES = 64 * 2**20
@@ -318,31 +305,40 @@ def split_runs(files: Sequence[Path], min_bytes: int | None = None) -> list[list
     return runs
 
 
-def _run_parallel(
-    runs: list[list[Path]], writer: DatasetWriter, options: ReconOptions, on_error: str, workers: int, bar: tqdm
-) -> list[tuple[SegmentResult, list[tuple[str, str]]]]:
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    with cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = [
-            pool.submit(_convert_segment, run, writer.segment_writer(i), options, on_error)
-            for i, run in enumerate(runs)
-        ]
-        try:
-            pending = set(futures)
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()  # raise the first error at once
-                while not queue.empty():
-                    bar.update(queue.get())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-    return [f.result() for f in futures]
+@dataclass(frozen=True)
+class ReconSource:
+    """RECON HDF5 files as a conversion :class:`~datatools.conversion.Source`: one item per file."""
+
+    files: tuple[Path, ...]
+    options: ReconOptions = ReconOptions()
+    kind: str = "recon"
+    unit: str = "file"
+
+    def items(self) -> Sequence[Path]:
+        return self.files
+
+    def tasks(self, workers: int) -> list[list[Path]]:
+        return split_runs(self.files)
+
+    def fixes(self, item: Path) -> Iterator[tuple[float, float]]:
+        with h5py.File(item, "r") as h:
+            latlong = h["gps/latlong"][()]
+            fixed = h["gps/is_fixed"][()].astype(bool)
+        if len(fixed) == len(latlong):
+            ok = fixed & np.isfinite(latlong).all(axis=1)
+            yield from ((float(row[0]), float(row[1])) for row in latlong[ok])
+
+    def convert(self, item: Path, add: Sink) -> None:
+        add(*read_trajectory(item, self.options))
+
+    def name(self, item: Path) -> str:
+        return str(item)
+
+    def unreadable(self, item: Path, err: Exception) -> RevindError:
+        return InputError(f"cannot be read ({type(err).__name__}: {err})", path=item)
+
+    def nothing_converted(self, output: Path) -> RevindError:
+        return InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
 
 
 @dataclass
@@ -372,40 +368,18 @@ def convert_recon(
     """
     if camera not in CAMERAS:
         raise InputError(f"unknown camera {camera!r}", field="--camera", hint="use left or right")
-    output = Path(output)
-    if output.exists() and not overwrite:
-        raise OutputExistsError("output exists", path=output, hint="choose another -o or pass --overwrite")
-    files = find_sources(sources)
-    options = ReconOptions(camera=camera)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(files)))
-    runs = split_runs(files)
-    skipped: list[tuple[str, str]] = []
-    with DatasetWriter(
+    output = check_output(output, overwrite)
+    files = find_sources(sources, LAYOUT)
+    done = conversion.convert(
+        ReconSource(tuple(files), ReconOptions(camera=camera)),
         output,
-        name=name or output.name,
+        name=name,
         sources=[str(f) for f in files],
         converter={"kind": "recon", "camera": camera},
+        workers=workers,
+        on_error=on_error,
         overwrite=overwrite,
-        origin=first_fix(files),
-    ) as writer:
-        bar = tqdm(total=len(files), unit="file", desc="convert recon", disable=not progress)
-        if engine.is_ray:
-            calls = [(run, writer.segment_writer(i), options, on_error) for i, run in enumerate(runs)]
-            results = ray_map(_convert_segment, calls, engine, lambda i: bar.update(len(runs[i])))
-        elif len(runs) == 1 or workers == 1:
-            _init_worker(None)
-            results = []
-            for i, run in enumerate(runs):
-                results.append(_convert_segment(run, writer.segment_writer(i), options, on_error))
-                bar.update(len(run))
-        else:
-            results = _run_parallel(runs, writer, options, on_error, workers, bar)
-        bar.close()
-        for segment, skips in results:
-            writer.add_segment(segment)
-            skipped += skips
-        frames = sum(sum(seg.rows) for seg, _ in results)
-        written = sum(seg.num_trajectories for seg, _ in results)
-        if written == 0:
-            raise InputError("no trajectory could be converted", path=str(output), hint="see the skipped files")
-    return ConversionReport(output=output, frames=frames, trajectories=written, skipped=skipped)
+        progress=progress,
+        engine=engine,
+    )
+    return ConversionReport(output=output, frames=done.frames, trajectories=done.trajectories, skipped=done.skipped)

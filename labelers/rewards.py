@@ -3,8 +3,7 @@
 The ``reward`` column is float32 and strictly negative on every frame. meta.json keeps the spec, its
 bounds (interval arithmetic over labels in [0, 1]), the observed range, and every label set it read
 with that set's key and frames fingerprint; a reward set is current only while those label sets are
-unchanged. Trainers read it with ``Dataset.read_column_set("rewards", name)`` and its facts with
-:func:`load_reward`.
+unchanged. Trainers and planners read a set, its values and its facts with :func:`load_reward`.
 """
 
 from __future__ import annotations
@@ -14,8 +13,9 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+from numpy.typing import NDArray
 
-from datatools.dataset import Dataset
+from datatools.dataset import ColumnSet, Dataset
 from labelers.engine import RunResult, run_column_set, slice_rows
 from labelers.errors import LabelSetError, RewardSpecError
 from labelers.specs import RewardSpec, evaluate
@@ -25,44 +25,55 @@ VERSION = 1
 
 
 @dataclass(frozen=True)
-class RewardInfo:
-    """What a trainer or planner needs to know about a reward set."""
+class RewardSet:
+    """A reward set read back: its per-frame values and what a trainer or planner needs to know."""
 
-    name: str
-    spec: RewardSpec
-    bounds: tuple[float, float]
-    """Interval-arithmetic bounds of r(s) over labels in [0, 1]; ``-bounds[1]`` is a guaranteed k_min."""
-    observed: tuple[float, float]
-    """Smallest and largest reward actually written."""
-    labels: dict[str, dict[str, Any]]
+    column_set: ColumnSet
+    """The set's directory and meta.json."""
+    values: NDArray[np.float32]
+    """The reward r(s) of every frame, row-aligned with the frames."""
+
+    @property
+    def name(self) -> str:
+        return self.column_set.path.name
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.column_set.meta
+
+    @property
+    def spec(self) -> RewardSpec | None:
+        """The spec it was computed from; None for a set written without one."""
+        return RewardSpec.from_json(self.meta["spec"]) if "spec" in self.meta else None
+
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """Interval-arithmetic bounds of r(s) over labels in [0, 1]; ``-bounds[1]`` is a guaranteed k_min."""
+        bounds = self.meta.get("bounds")
+        return None if bounds is None else (float(bounds[0]), float(bounds[1]))
+
+    @property
+    def labels(self) -> dict[str, dict[str, Any]]:
+        """The label sets it was computed from, by name, with each one's key and frames fingerprint."""
+        return dict(self.meta.get("labels") or {})
 
     @property
     def k_min(self) -> float:
-        """Smallest per-step cost k(s) = -r(s) over the frames (> 0)."""
-        return -self.observed[1]
+        """Smallest per-step cost k(s) = -r(s) over the frames (> 0 for a valid set)."""
+        return float(-np.max(self.values))
 
     @property
     def k_max(self) -> float:
-        return -self.observed[0]
+        return float(-np.min(self.values))
 
 
-def load_reward(dataset: Dataset, name: str) -> RewardInfo:
-    """The spec and facts of ``rewards/<name>/`` (refuses a set made from other frames)."""
-    meta = dataset.column_set_meta("rewards", name)
-    if meta.get("frames_fingerprint") != dataset.fingerprint:
-        raise LabelSetError(
-            "was made from other frames (fingerprint differs)",
-            path=dataset.column_set_dir("rewards", name),
-            field="frames_fingerprint",
-            hint="re-run `revind reward` with --force",
-        )
-    return RewardInfo(
-        name=name,
-        spec=RewardSpec.from_json(meta["spec"]),
-        bounds=(float(meta["bounds"][0]), float(meta["bounds"][1])),
-        observed=(float(meta["observed"]["min"]), float(meta["observed"]["max"])),
-        labels=dict(meta["labels"]),
-    )
+def load_reward(dataset: Dataset, name: str) -> RewardSet:
+    """``rewards/<name>/``: its values and facts (refuses a set made from other frames)."""
+    column_set = dataset.column_set("rewards", name)
+    column_set.require_fresh(dataset, hint="re-run `revind reward` with --force", error=LabelSetError)
+    column = dataset.read_column_set("rewards", name, ["reward"]).column("reward")
+    values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float32)
+    return RewardSet(column_set=column_set, values=values)
 
 
 def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, Any]]:
@@ -76,19 +87,13 @@ def _label_sources(dataset: Dataset, spec: RewardSpec) -> dict[str, dict[str, An
                 field="expression",
                 hint="create it with `revind label ...`, or fix the name",
             )
-        meta = dataset.column_set_meta("labels", name)
-        if meta.get("frames_fingerprint") != dataset.fingerprint:
-            raise LabelSetError(
-                "was made from other frames (fingerprint differs)",
-                path=dataset.column_set_dir("labels", name),
-                field="frames_fingerprint",
-                hint=f"re-run the labeler of {name!r} with --force",
-            )
+        label_set = dataset.column_set("labels", name)
+        label_set.require_fresh(dataset, hint=f"re-run the labeler of {name!r} with --force", error=LabelSetError)
         out[name] = {
-            "key": meta.get("key"),
-            "labeler": meta.get("labeler"),
-            "created_at": meta.get("created_at"),
-            "frames_fingerprint": meta.get("frames_fingerprint"),
+            "key": label_set.key,
+            "labeler": label_set.labeler,
+            "created_at": label_set.created_at,
+            "frames_fingerprint": label_set.frames_fingerprint,
         }
     return out
 
@@ -116,7 +121,7 @@ def reward_shard(
     spec = RewardSpec.from_json(params["spec"])
     values = {}
     for name, source in params["labels"].items():
-        if ds.column_set_meta("labels", name).get("key") != source["key"]:
+        if ds.column_set("labels", name).key != source["key"]:
             raise LabelSetError("changed while the reward was computed", path=ds.column_set_dir("labels", name))
         column = ds.read_column_set("labels", name, ["value"], shard=shard).column("value")
         values[name] = slice_rows(pa.table({"value": column}), rows).column("value").to_numpy()

@@ -18,9 +18,11 @@ import pyarrow as pa
 from scipy.spatial import cKDTree
 
 from datatools.dataset import Dataset
+from datatools.paper_rewards import DISTANCE
+from labelers.rewards import load_reward
 from planner.geometry import relative_goal, value_from_steps
 from planner.graph.errors import GraphError
-from planner.graph.model import DISTANCE_GRAPH, EDGE_COST_MODES, ValueModel, edge_costs
+from planner.graph.model import EDGE_COST_MODES, ValueModel, edge_costs
 from planner.graph.prune import prune_edges
 
 KIND_TEMPORAL = 0
@@ -127,24 +129,7 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
     more than a metre of false travel per step and put nodes every frame or two. Frames without a position
     cannot be nodes. A recording gap over ``gap_s`` starts a new chain (no temporal edge across it).
     """
-    traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
-    cols = {
-        c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
-        for c in ("timestamp", "lat", "lon", "east", "north", "heading")
-    }
-    if all(c in frames.column_names for c in FUSED_POSITION):
-        fused_lat, fused_lon = (
-            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in FUSED_POSITION
-        )
-        has = np.isfinite(fused_lat) & np.isfinite(fused_lon)
-        cols["lat"] = np.where(has, fused_lat, cols["lat"])
-        cols["lon"] = np.where(has, fused_lon, cols["lon"])
-    for c in ("x", "y"):
-        cols[c] = (
-            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
-            if c in frames.column_names
-            else np.full(len(traj), np.nan)
-        )
+    traj, cols = _node_columns(frames)
     step = frames.column("step").to_numpy(zero_copy_only=False)
     n = len(traj)
     if n == 0:
@@ -204,6 +189,30 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
     )
 
 
+def _node_columns(frames: pa.Table) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """traj_id, and the float columns a node takes: lat/lon (the fused position where there is one), east,
+    north, heading, timestamp and the odometry x, y (NaN where the dataset has none)."""
+    traj = np.asarray(frames.column("traj_id").to_pylist(), dtype=object)
+    cols = {
+        c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+        for c in ("timestamp", "lat", "lon", "east", "north", "heading")
+    }
+    if all(c in frames.column_names for c in FUSED_POSITION):
+        fused_lat, fused_lon = (
+            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in FUSED_POSITION
+        )
+        has = np.isfinite(fused_lat) & np.isfinite(fused_lon)
+        cols["lat"] = np.where(has, fused_lat, cols["lat"])
+        cols["lon"] = np.where(has, fused_lon, cols["lon"])
+    for c in ("x", "y"):
+        cols[c] = (
+            frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+            if c in frames.column_names
+            else np.full(len(traj), np.nan)
+        )
+    return traj, cols
+
+
 def _node_heading(
     east: np.ndarray, north: np.ndarray, heading: np.ndarray, valid: np.ndarray, k: int, min_travel: float
 ) -> tuple[float, str]:
@@ -253,7 +262,7 @@ class BuildResult:
     nodes: NodeSet
     features: np.ndarray
     edges: dict[str, EdgeSet]
-    """Reward name (the run's, plus :data:`DISTANCE_GRAPH`) -> pruned edges."""
+    """Reward name (the run's, plus :data:`DISTANCE`) -> pruned edges."""
     stats: dict[str, Any]
     config: GraphConfig
     radius_m: float
@@ -343,7 +352,7 @@ def build_graph(
         keys = cand[:, 0] * len(nodes) + cand[:, 1]
         tkeys = temporal[:, 0] * len(nodes) + temporal[:, 1] if len(temporal) else np.zeros(0, np.int64)
         cand = cand[~np.isin(keys, tkeys)]
-    graph_rewards = [r for r in rewards if r != DISTANCE_GRAPH]
+    graph_rewards = [r for r in rewards if r != DISTANCE]
     nt = len(temporal)
     # The distance head decides which pairs become edges; the value heads run only on those.
     both = np.concatenate([temporal, cand])
@@ -361,8 +370,8 @@ def build_graph(
     d = heads["steps"].copy()
     if nt:
         d[:nt] = _recorded_steps(nodes)
-    all_graphs = [*graph_rewards, DISTANCE_GRAPH]
-    k_all = {**k_min, DISTANCE_GRAPH: 1.0}
+    all_graphs = [*graph_rewards, DISTANCE]
+    k_all = {**k_min, DISTANCE: 1.0}
     edges: dict[str, EdgeSet] = {}
     stats: dict[str, Any] = {
         "nodes": len(nodes),
@@ -373,7 +382,7 @@ def build_graph(
         "graphs": {},
     }
     for r in all_graphs:
-        vr = None if r == DISTANCE_GRAPH else heads[f"v:{r}"]
+        vr = None if r == DISTANCE else heads[f"v:{r}"]
         cost = edge_costs(d, vr, heads["v_dist"], k_all[r], config.edge_cost)
         temporal_source = "model"
         if nt and recorded_costs and r in recorded_costs and config.edge_cost == "undiscounted":
@@ -447,12 +456,12 @@ def reward_floors(dataset: Dataset, rewards: Iterable[str], given: dict[str, flo
     per_frame: dict[str, np.ndarray] = {}
     have = set(dataset.rewards())
     for r in rewards:
-        if r == DISTANCE_GRAPH:
+        if r == DISTANCE:
             continue
         if r in have:
-            values = dataset.read_column_set("rewards", r, ["reward"]).column("reward").to_numpy(zero_copy_only=False)
-            per_frame[r] = values.astype(np.float64)
-            floors[r] = float(-np.max(values))
+            reward = load_reward(dataset, r)
+            per_frame[r] = reward.values.astype(np.float64)
+            floors[r] = reward.k_min
         if r in given:
             floors[r] = float(given[r])
         if r in floors and not floors[r] > 0:
@@ -471,7 +480,7 @@ def build_from_dataset(
     """Nodes from ``dataset``'s traversals, features once per node, then :func:`build_graph`."""
     config = config or GraphConfig()
     rewards = list(rewards) if rewards else list(model.reward_names)
-    unknown = [r for r in rewards if r not in model.reward_names and r != DISTANCE_GRAPH]
+    unknown = [r for r in rewards if r not in model.reward_names and r != DISTANCE]
     if unknown:
         raise GraphError(
             f"the run has no value head for {unknown} (it has {model.reward_names})",

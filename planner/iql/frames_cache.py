@@ -4,7 +4,7 @@ The file is ``(N, h, w, 3)`` uint8 in **RGB** order (the order ReViND's networks
 fingerprint, the size and the decoding recipe; it lives in ``DATASET/.cache/`` or in ``$REVIND_CACHE``.
 It is written once, atomically (temporary sibling, then rename), and reused by every later run and by the
 graph builder for node images. :func:`decode_frame` is the one decoding recipe, shared with
-:meth:`planner.iql.run.TrainedRun.preprocess`. The cache is built on the training machine with threads
+:meth:`planner.iql.trained.TrainedRun.preprocess`. The cache is built on the training machine with threads
 (it has no ``--engine ray``): ``python tests/benchmarks/bench_ray.py`` measures Ray tasks against it.
 """
 
@@ -46,7 +46,9 @@ def resize_bgr(image_bgr: NDArray[np.uint8], size: tuple[int, int] = DEFAULT_SIZ
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def decode_frames(jpegs: Sequence[bytes], size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1) -> NDArray[np.uint8]:
+def decode_frames_rgb(
+    jpegs: Sequence[bytes], size: tuple[int, int] = DEFAULT_SIZE, workers: int = 1
+) -> NDArray[np.uint8]:
     """Many JPEGs -> ``(N, h, w, 3)`` uint8 RGB (OpenCV releases the GIL, so threads help)."""
     w, h = size
     out = np.empty((len(jpegs), h, w, 3), dtype=np.uint8)
@@ -101,7 +103,7 @@ def _write_cache(dataset: Dataset, size: tuple[int, int], path: Path, progress: 
         bar = tqdm(total=dataset.num_frames, desc="decoding frames", unit="frame", disable=not progress)
         for batch in dataset.iter_batches(["image"], batch_size=1024):
             jpegs = batch.column(0).to_pylist()
-            out[row : row + len(jpegs)] = decode_frames(jpegs, size, workers)
+            out[row : row + len(jpegs)] = decode_frames_rgb(jpegs, size, workers)
             row += len(jpegs)
             bar.update(len(jpegs))
         bar.close()

@@ -37,10 +37,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from datatools.paper_rewards import DISTANCE
 from planner.geometry import relative_goal
 from planner.graph.errors import QueryError
-from planner.graph.model import DISTANCE_GRAPH, ValueModel
+from planner.graph.model import ValueModel
 from planner.graph.search import Planner
+from planner.navigation.localization import Localizer, RouteLocalizer, choose_subgoal, route_relocalizations
+from planner.navigation.tracker import WaypointTracker, straight_waypoints
 
 
 @dataclass
@@ -92,40 +95,6 @@ class NavConfig:
     stop_on_collision: bool = True  # end the episode at the first collision
 
 
-class WaypointTracker:
-    """Turns the policy's 10 numbers (5 robot-frame waypoints) into (linear, angular) velocity."""
-
-    def __init__(self, config: NavConfig) -> None:
-        self.config = config
-
-    def command(self, action: np.ndarray) -> tuple[float, float]:
-        cfg = self.config
-        pts = np.asarray(action, dtype=np.float64).reshape(-1, 2)
-        dist = np.hypot(pts[:, 0], pts[:, 1])
-        far = np.flatnonzero(dist >= cfg.lookahead_m)
-        x, y = pts[far[0]] if far.size else pts[-1]
-        reach = math.hypot(x, y)
-        if reach < 1e-3:
-            return 0.0, 0.0
-        bearing = math.atan2(y, x)
-        if abs(bearing) > math.pi / 2:  # behind: turn on the spot towards it
-            return 0.0, math.copysign(cfg.max_angular, bearing)
-        curvature = 2.0 * y / (reach * reach)  # pure pursuit arc through the look-ahead point
-        v = min(cfg.max_linear, float(dist[0]) / cfg.step_dt)  # the policy's first waypoint sets the pace
-        w = v * curvature
-        if abs(w) > cfg.max_angular:
-            v *= cfg.max_angular / abs(w)
-            w = math.copysign(cfg.max_angular, w)
-        return float(v), float(w)
-
-
-def straight_waypoints(goal: np.ndarray, count: int = 5, spacing_m: float = 0.3) -> np.ndarray:
-    """Waypoints on the straight line to a goal vector ``[sin φ, cos φ, ρ]``: the policy-free baseline."""
-    s, c, rho = (float(v) for v in goal)
-    reach = np.minimum(np.arange(1, count + 1) * spacing_m, rho)
-    return np.stack([reach * c, reach * s], axis=1).ravel()
-
-
 @dataclass
 class Observation:
     lat: float
@@ -164,172 +133,6 @@ class PolicySource(Protocol):
     def encode(self, frames: np.ndarray) -> np.ndarray: ...
 
     def policy(self, features: np.ndarray, goals: np.ndarray, reward: str | None = None) -> np.ndarray: ...
-
-
-class Localizer:
-    """Position estimate in the graph's east/north: GPS fixes blended with dead reckoning.
-
-    Between fixes (and through dropouts, NaN lat/lon) the estimate moves with the commanded velocity along
-    the compass heading; each fix pulls it back by ``gain`` (a complementary filter: GPS white noise is
-    averaged out over a few steps, its slow bias is not).
-    """
-
-    def __init__(self, to_en: Any, gain: float = 0.5) -> None:
-        self.to_en = to_en
-        self.gain = gain
-        self.east: float | None = None
-        self.north: float | None = None
-        self._time: float | None = None
-        self._heading: float | None = None
-
-    def update(self, obs: Observation, linear: float, default_dt: float) -> tuple[float, float] | None:
-        dt = default_dt if obs.time is None or self._time is None else max(0.0, obs.time - self._time)
-        self._time = obs.time
-        if self.east is not None:
-            # the step turned from the last heading to this one: move along the heading half-way between
-            prev = obs.heading if self._heading is None else self._heading
-            mid = prev + 0.5 * math.atan2(math.sin(obs.heading - prev), math.cos(obs.heading - prev))
-            self.east += linear * dt * math.cos(mid)
-            self.north += linear * dt * math.sin(mid)
-        self._heading = obs.heading
-        if math.isfinite(obs.lat) and math.isfinite(obs.lon):
-            e, n = (float(v) for v in self.to_en(obs.lat, obs.lon))
-            if self.east is None:
-                self.east, self.north = e, n
-            else:
-                self.east += self.gain * (e - self.east)
-                self.north += self.gain * (n - self.north)
-        return None if self.east is None else (self.east, self.north)
-
-
-class StepModel(Protocol):
-    def steps(self, features: np.ndarray, goals: np.ndarray) -> np.ndarray: ...
-
-
-class RouteLocalizer:
-    """The robot's place on a route (an index into its node list), from the learned distance.
-
-    ``update`` takes the current image's features, the position estimate and the compass heading; the
-    learned distance to a node is the distance head's step estimate for the goal vector from the estimate
-    to that node. See the module docstring for the window, gate, hysteresis and lost rules.
-    """
-
-    def __init__(self, model: StepModel, east: np.ndarray, north: np.ndarray, config: NavConfig) -> None:
-        self.model = model
-        self.east, self.north = east, north
-        self.config = config
-        self.index = 0
-        self.lost = False
-        self.relocalizations = 0
-        self.distances = np.zeros(0)
-        """The learned distances to the window's nodes at the last update (for the subgoal choice)."""
-        self.window = np.zeros(0, dtype=np.int64)
-
-    def pose(self, k: int) -> np.ndarray:
-        return np.array([self.east[k], self.north[k]], dtype=np.float64)
-
-    def point_towards(self, position: tuple[float, float], k: int, reach_m: float) -> np.ndarray:
-        """The point ``reach_m`` ahead of the robot's projection on the hop k-1 -> k (at most node k)."""
-        a, b = self.pose(k - 1), self.pose(k)
-        seg = b - a
-        length = max(float(np.hypot(*seg)), 1e-9)
-        t = float(np.clip((np.asarray(position) - a) @ seg / (length * length), 0.0, 1.0))
-        return a + min(1.0, t + reach_m / length) * seg
-
-    def passed(self, position: tuple[float, float], k: int) -> bool:
-        """The robot is beyond node ``k`` along the route (its projection on the hop k -> k+1 is past k)
-        and within ``pass_radius_m`` of it."""
-        if k + 1 >= len(self.east):
-            return False
-        here = np.array([self.east[k], self.north[k]])
-        rel = np.asarray(position, dtype=np.float64) - here
-        if float(np.hypot(*rel)) > self.config.pass_radius_m:
-            return False
-        ahead = np.array([self.east[k + 1], self.north[k + 1]]) - here
-        return float(rel @ ahead) > 0.0
-
-    def corridor_clear(self, position: tuple[float, float], k: int, width_m: float) -> bool:
-        """Every route node from the current index up to ``k`` lies within ``width_m`` of the segment
-        from ``position`` to node ``k``."""
-        between = np.arange(self.index, k)
-        if between.size == 0:
-            return True
-        p = np.asarray(position, dtype=np.float64)
-        q = np.array([self.east[k], self.north[k]])
-        pts = np.column_stack([self.east[between], self.north[between]])
-        seg = q - p
-        t = np.clip(((pts - p) @ seg) / max(float(seg @ seg), 1e-9), 0.0, 1.0)
-        off = np.hypot(*(pts - (p + t[:, None] * seg)).T)
-        return bool(np.all(off <= width_m))
-
-    def hop_m(self, index: int) -> float:
-        """Length of the route's hop into node ``index``."""
-        j = max(index - 1, 0)
-        return float(np.hypot(self.east[index] - self.east[j], self.north[index] - self.north[j]))
-
-    def distance(self, features: np.ndarray, position: tuple[float, float], heading: float, idx: np.ndarray) -> Any:
-        goals = relative_goal(position[0], position[1], heading, self.east[idx], self.north[idx])
-        return np.asarray(self.model.steps(np.repeat(features, len(idx), axis=0), goals), dtype=np.float64)
-
-    def update(self, features: np.ndarray, position: tuple[float, float], heading: float) -> int:
-        cfg = self.config
-        n = len(self.east)
-        lo, hi = max(0, self.index - cfg.window_back), min(n, self.index + cfg.window_ahead + 1)
-        idx = np.arange(lo, hi)
-        d = self.distance(features, position, heading, idx)
-        gps = np.hypot(self.east[idx] - position[0], self.north[idx] - position[1])
-        d = np.where(gps <= cfg.gate_m, d, np.inf)
-        self.lost = not bool(np.any(d <= cfg.lost_steps))
-        if self.lost:
-            self._relocalize(features, position, heading)
-            idx = np.arange(max(0, self.index - cfg.window_back), min(n, self.index + cfg.window_ahead + 1))
-            d = self.distance(features, position, heading, idx)
-        else:
-            best = int(idx[np.argmin(d)])
-            current = d[idx == self.index]
-            here = float(current[0]) if current.size else math.inf
-            if best > self.index and d[idx == best][0] < here - cfg.hysteresis_steps:
-                self.index = best
-            while self.index < n - 1 and (
-                float(d[idx == self.index][0]) < cfg.reached_steps or self.passed(position, self.index)
-            ):
-                self.index += 1  # this node is reached or passed: the next one is where the robot is heading
-                if self.index not in idx:
-                    break
-        self.window, self.distances = idx, d
-        return self.index
-
-    def _relocalize(self, features: np.ndarray, position: tuple[float, float], heading: float) -> None:
-        near = np.flatnonzero(np.hypot(self.east - position[0], self.north - position[1]) <= self.config.gate_m)
-        self.relocalizations += 1
-        if near.size == 0:
-            return
-        d = self.distance(features, position, heading, near)
-        self.index = int(near[np.argmin(d)])
-
-
-def choose_subgoal(
-    route: RouteLocalizer, position: tuple[float, float], max_steps: float, config: NavConfig
-) -> tuple[int, np.ndarray]:
-    """The subgoal (route index, east/north): the farthest route node ahead, in the window, whose step
-    estimate is at most ``max_steps`` (the policy's goal window) and whose straight line from the robot
-    passes the route nodes before it within ``config.corridor_m``. When even the next node is beyond the
-    goal window (a long hop), a point on the hop towards it at the window's reach (``0.8 x max_steps`` at
-    ``nominal_step_m``)."""
-    ok = (route.window >= route.index) & (route.distances <= max_steps)
-    for k in sorted(route.window[ok].tolist(), reverse=True):
-        if route.corridor_clear(position, k, config.corridor_m):
-            return int(k), route.pose(int(k))
-    k = route.index
-    target = route.pose(k)
-    reach = 0.8 * max_steps * config.nominal_step_m
-    if k == 0 or float(np.hypot(*(target - np.asarray(position)))) <= reach:
-        return k, target
-    return k, route.point_towards(position, k, reach)
-
-
-def route_relocalizations(route: RouteLocalizer | None) -> int:
-    return 0 if route is None else route.relocalizations
 
 
 @dataclass
@@ -412,7 +215,7 @@ class Navigator:
             return 0.0, math.copysign(0.6 * self.config.max_angular, bearing)
         if self.pursuit:
             return self.tracker.command(straight_waypoints(goal))
-        policy_reward = None if self.reward == DISTANCE_GRAPH else self.reward
+        policy_reward = None if self.reward == DISTANCE else self.reward
         action = np.asarray(self.policy.policy(feats, goal[None, :], policy_reward))[0]
         return self.tracker.command(action)
 
@@ -430,8 +233,19 @@ class Navigator:
         ``env.true_xy``; NaN where unknown), is used only to report the localization error in nodes; an
         environment with ``true_en()`` (its true position in the graph's east/north) gives it in metres.
         """
-        cfg = self.config
         t0 = time.perf_counter()
+        ep = self._begin(env, goal_latlon)
+        while ep.steps < ep.limit:
+            reason = self._control_step(env, ep, goal_latlon, node_truth)
+            if reason is not None:
+                ep.reason = reason
+                break
+        elapsed = time.perf_counter() - t0  # the control loop only: scoring below reads the world's truth
+        return self._score(env, ep, goal_latlon, elapsed)
+
+    # -- the episode's steps
+    def _begin(self, env: NavEnv, goal_latlon: tuple[float, float]) -> _Episode:
+        cfg = self.config
         g = self.planner.graph
         goal_en = np.array([float(v) for v in g.to_en(*goal_latlon)])
         localizer = Localizer(g.to_en, cfg.gps_gain)
@@ -439,110 +253,171 @@ class Navigator:
         position = localizer.update(obs, 0.0, cfg.step_dt)
         straight = env.true_distance(goal_latlon)
         limit = cfg.max_steps or int(3 * straight / 0.28) + 60
-        trail = [env.true_xy()]
-        steps = replans = collisions = removals = relocalizations = 0
-        removed: set[tuple[int, int]] = set()
-        loc_err: list[float] = []
-        loc_nodes: list[int] = []
-        reason = "step limit"
-        route: RouteLocalizer | None = None
-        nodes: list[int] = []
-        last_pass, last_index, route_index = 0, -1, 0
+        return _Episode(goal_en, localizer, obs, position, straight, limit, trail=[env.true_xy()])
 
-        def near_goal(p: tuple[float, float] | None) -> bool:
-            return p is not None and math.hypot(goal_en[0] - p[0], goal_en[1] - p[1]) <= cfg.stop_radius_m
+    def _near_goal(self, ep: _Episode) -> bool:
+        p = ep.position
+        return p is not None and math.hypot(ep.goal_en[0] - p[0], ep.goal_en[1] - p[1]) <= self.config.stop_radius_m
 
-        while steps < limit:
-            if position is None:
-                reason = "lost"  # no fix yet: nowhere to plan from
-                break
-            if near_goal(position):
-                reason = "stopped"
-                break
-            # the graph's run localizes; a flat episode driven by another policy needs only that policy's features
-            feats = self._features(self.model, obs) if self.use_graph or self.policy is self.model else None
-            if self.use_graph and route is None:
-                try:
-                    kw = {"start_node": nodes[route_index], "exclude": removed} if nodes else {}
-                    plan = self._plan(position, obs, goal_latlon, **kw)
-                except QueryError:
-                    reason = "lost"
-                    break
-                replans += 1
-                nodes = list(plan.node_path)
-                route = RouteLocalizer(self.model, g.east[nodes], g.north[nodes], cfg)
-                last_pass, last_index = steps, -1
-            if route is not None:
-                route_index = route.update(feats, position, obs.heading)
-                if node_truth is not None:
-                    truth_xy = node_truth[nodes]
-                    gap = np.hypot(*(truth_xy - env.true_xy()).T)
-                    if np.isfinite(gap).any():
-                        loc_nodes.append(abs(int(np.nanargmin(gap)) - route_index))
-                true_en = env.true_en() if hasattr(env, "true_en") else None
-                if true_en is not None:
-                    loc_err.append(float(np.hypot(*(np.asarray(true_en) - np.asarray(position)))))
-                if route_index != last_index:
-                    last_pass, last_index = steps, route_index
-                elif (
-                    route_index > 0
-                    and removals < cfg.max_removals
-                    and steps - last_pass > cfg.stuck_steps + 2.0 * route.hop_m(route_index) / cfg.nominal_step_m
-                ):
-                    removed.add((nodes[route_index - 1], nodes[route_index]))
-                    removals += 1
-                    route_index -= 1
-                    relocalizations += route.relocalizations
-                    route = None
-                    continue
-                k, target = choose_subgoal(route, position, self.subgoal_max_steps, cfg)
-                if k == len(nodes) - 1 and float(np.hypot(*(target - route.pose(k)))) < 1e-6:
-                    target = goal_en
-            else:
-                target = goal_en
-            goal = relative_goal(position[0], position[1], obs.heading, target[0], target[1])
-            policy_feats = (
-                feats if self.policy is self.model and feats is not None else self._features(self.policy, obs)
-            )
-            v, w = self.drive(policy_feats, obs, goal)
-            obs = env.step(v, w)
-            position = localizer.update(obs, v, cfg.step_dt)
-            steps += 1
-            trail.append(env.true_xy())
-            if obs.collided:
-                collisions += 1
-                if cfg.stop_on_collision:
-                    reason = "collision"
-                    break
-        elapsed = time.perf_counter() - t0  # the control loop only: scoring below reads the world's truth
-        if reason == "step limit" and near_goal(position):
+    def _control_step(
+        self, env: NavEnv, ep: _Episode, goal_latlon: tuple[float, float], node_truth: np.ndarray | None
+    ) -> str | None:
+        """One control step: (re)plan, localize on the route, pick the target, drive. Returns why the
+        episode ends here, or None to go on (also after dropping an edge, which moves nothing)."""
+        if ep.position is None:
+            return "lost"  # no fix yet: nowhere to plan from
+        if self._near_goal(ep):
+            return "stopped"
+        # the graph's run localizes; a flat episode driven by another policy needs only that policy's features
+        feats = self._features(self.model, ep.obs) if self.use_graph or self.policy is self.model else None
+        if self.use_graph and ep.route is None and not self._replan(ep, goal_latlon):
+            return "lost"
+        if ep.route is not None:
+            target = self._follow_route(env, ep, feats, node_truth)
+            if target is None:
+                return None
+        else:
+            target = ep.goal_en
+        self._move(env, ep, feats, target)
+        if ep.obs.collided:
+            ep.collisions += 1
+            if self.config.stop_on_collision:
+                return "collision"
+        return None
+
+    def _replan(self, ep: _Episode, goal_latlon: tuple[float, float]) -> bool:
+        """A route from the start (or from the last localized node, without the dropped edges); False: none."""
+        assert ep.position is not None
+        try:
+            kw = {"start_node": ep.nodes[ep.route_index], "exclude": ep.removed} if ep.nodes else {}
+            plan = self._plan(ep.position, ep.obs, goal_latlon, **kw)
+        except QueryError:
+            return False
+        g = self.planner.graph
+        ep.replans += 1
+        ep.nodes = list(plan.node_path)
+        ep.route = RouteLocalizer(self.model, g.east[ep.nodes], g.north[ep.nodes], self.config)
+        ep.last_pass, ep.last_index = ep.steps, -1
+        return True
+
+    def _follow_route(self, env: NavEnv, ep: _Episode, feats: Any, node_truth: np.ndarray | None) -> np.ndarray | None:
+        """Localize on the route and return the subgoal to drive to; None when the edge ahead was dropped."""
+        route = ep.route
+        assert route is not None and ep.position is not None
+        ep.route_index = route.update(feats, ep.position, ep.obs.heading)
+        self._record_localization(env, ep, node_truth)
+        if ep.route_index != ep.last_index:
+            ep.last_pass, ep.last_index = ep.steps, ep.route_index
+        elif self._stuck(ep):
+            self._drop_edge_ahead(ep)
+            return None
+        k, target = choose_subgoal(route, ep.position, self.subgoal_max_steps, self.config)
+        if k == len(ep.nodes) - 1 and float(np.hypot(*(target - route.pose(k)))) < 1e-6:
+            target = ep.goal_en
+        return target
+
+    def _record_localization(self, env: NavEnv, ep: _Episode, node_truth: np.ndarray | None) -> None:
+        if node_truth is not None:
+            truth_xy = node_truth[ep.nodes]
+            gap = np.hypot(*(truth_xy - env.true_xy()).T)
+            if np.isfinite(gap).any():
+                ep.loc_nodes.append(abs(int(np.nanargmin(gap)) - ep.route_index))
+        true_en = env.true_en() if hasattr(env, "true_en") else None
+        if true_en is not None:
+            ep.loc_err.append(float(np.hypot(*(np.asarray(true_en) - np.asarray(ep.position)))))
+
+    def _stuck(self, ep: _Episode) -> bool:
+        """No node passed for ``stuck_steps`` beyond twice the hop's length at the nominal step."""
+        cfg = self.config
+        assert ep.route is not None
+        return (
+            ep.route_index > 0
+            and ep.removals < cfg.max_removals
+            and ep.steps - ep.last_pass > cfg.stuck_steps + 2.0 * ep.route.hop_m(ep.route_index) / cfg.nominal_step_m
+        )
+
+    def _drop_edge_ahead(self, ep: _Episode) -> None:
+        """Drop the edge into the current route node for the rest of the episode; replan from the one before."""
+        assert ep.route is not None
+        ep.removed.add((ep.nodes[ep.route_index - 1], ep.nodes[ep.route_index]))
+        ep.removals += 1
+        ep.route_index -= 1
+        ep.relocalizations += ep.route.relocalizations
+        ep.route = None
+
+    def _move(self, env: NavEnv, ep: _Episode, feats: Any, target: np.ndarray) -> None:
+        cfg = self.config
+        assert ep.position is not None
+        goal = relative_goal(ep.position[0], ep.position[1], ep.obs.heading, target[0], target[1])
+        policy_feats = feats if self.policy is self.model and feats is not None else self._features(self.policy, ep.obs)
+        v, w = self.drive(policy_feats, ep.obs, goal)
+        ep.obs = env.step(v, w)
+        ep.position = ep.localizer.update(ep.obs, v, cfg.step_dt)
+        ep.steps += 1
+        ep.trail.append(env.true_xy())
+
+    def _score(self, env: NavEnv, ep: _Episode, goal_latlon: tuple[float, float], elapsed: float) -> EpisodeResult:
+        """The episode's result, judged on the environment's truth."""
+        cfg = self.config
+        reason = ep.reason
+        if reason == "step limit" and self._near_goal(ep):
             reason = "stopped"
         final_distance = env.true_distance(goal_latlon)
         shortest_fn = getattr(env, "shortest_path_m", None)
-        shortest = float(shortest_fn(goal_latlon)) if shortest_fn is not None else straight
+        shortest = float(shortest_fn(goal_latlon)) if shortest_fn is not None else ep.straight
         if reason == "stopped":
             reason = "goal" if final_distance <= cfg.goal_radius_m else "stopped short"
-        xy = np.asarray(trail)
+        xy = np.asarray(ep.trail)
         truth = env.path_truth(xy)
-        success = reason == "goal" and collisions == 0
+        success = reason == "goal" and ep.collisions == 0
         driven = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
         return EpisodeResult(
             success=success,
             reason=reason,
-            steps=steps,
-            replans=replans,
-            collisions=collisions,
+            steps=ep.steps,
+            replans=ep.replans,
+            collisions=ep.collisions,
             path_length_m=driven,
-            straight_line_m=straight,
+            straight_line_m=ep.straight,
             final_distance_m=final_distance,
             grass_fraction=float(truth.get("grass", math.nan)),
             sun_fraction=float(truth.get("sunny", math.nan)),
             reward=self.reward,
             seconds=elapsed,
-            edges_removed=removals,
-            relocalizations=relocalizations + route_relocalizations(route),
+            edges_removed=ep.removals,
+            relocalizations=ep.relocalizations + route_relocalizations(ep.route),
             shortest_path_m=shortest,
             spl=float(success) * shortest / max(driven, shortest, 1e-9),
-            localization_error_m=loc_err,
-            localization_error_nodes=loc_nodes,
+            localization_error_m=ep.loc_err,
+            localization_error_nodes=ep.loc_nodes,
         )
+
+
+@dataclass
+class _Episode:
+    """What one episode carries from control step to control step."""
+
+    goal_en: np.ndarray
+    localizer: Localizer
+    obs: Observation
+    position: tuple[float, float] | None
+    straight: float
+    """True straight-line distance to the goal at the start (metres)."""
+    limit: int
+    trail: list[np.ndarray]
+    """True positions, one per control step and the start."""
+    steps: int = 0
+    replans: int = 0
+    collisions: int = 0
+    removals: int = 0
+    relocalizations: int = 0
+    """Re-localizations of the routes already given up (the current route counts its own)."""
+    removed: set[tuple[int, int]] = field(default_factory=set)
+    loc_err: list[float] = field(default_factory=list)
+    loc_nodes: list[int] = field(default_factory=list)
+    reason: str = "step limit"
+    route: RouteLocalizer | None = None
+    nodes: list[int] = field(default_factory=list)
+    last_pass: int = 0
+    last_index: int = -1
+    route_index: int = 0

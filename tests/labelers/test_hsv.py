@@ -63,6 +63,12 @@ def test_region_pixels_follow_revind_integer_rule() -> None:
     assert hsv.preset("grass", size=(160, 120)).region_pixels() == (80, 120, 53, 106)
 
 
+def test_presets_describe_their_bounds() -> None:
+    assert hsv.PRESETS["grass"].describe_bounds() == "H 28..86, S >= 50"
+    assert hsv.PRESETS["sunny"].describe_bounds() == "V >= 100"
+    assert hsv.HsvConfig(lower=(0, 0, 0), upper=(179, 255, 200)).describe_bounds() == "V <= 200"
+
+
 def test_options_and_fraction_output(tmp_path: Path) -> None:
     ds, truth = grass_pattern_dataset(tmp_path / "ds", num_traj=2, steps=20)
     res = hsv.run_hsv(ds, "g", hsv.preset("grass"), workers=1, progress=False)
@@ -106,7 +112,7 @@ def test_rerun_is_noop_unless_force_or_params_change(tmp_path: Path) -> None:
     assert not forced.skipped and forced.computed == [0]
     other = hsv.run_hsv(ds, "g", hsv.preset("grass", fraction=0.5), workers=1, progress=False)
     assert not other.skipped
-    assert ds.column_set_meta("labels", "g")["params"]["config"]["fraction"] == 0.5
+    assert ds.column_set("labels", "g").meta["params"]["config"]["fraction"] == 0.5
 
 
 def test_process_pool_matches_inline(tmp_path: Path) -> None:

@@ -17,7 +17,8 @@ import pytest
 from datatools.dataset import Dataset
 from datatools.engines import EngineConfig
 from labelers import hsv
-from labelers.classifier import ClassifierConfig, run_classifier
+from labelers.classifier.config import ClassifierConfig
+from labelers.classifier.labeler import run_classifier
 from labelers.engine import run_column_set
 from tests.labelers.helpers import grass_pattern_dataset
 
@@ -44,7 +45,7 @@ def sharded(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
 
 
 def snapshot(ds: Dataset, name: str) -> tuple[pa.Table, dict[str, Any]]:
-    meta = ds.column_set_meta("labels", name)
+    meta = ds.column_set("labels", name).meta
     return ds.read_column_set("labels", name), {k: v for k, v in meta.items() if k not in VOLATILE}
 
 

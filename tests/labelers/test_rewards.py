@@ -42,7 +42,7 @@ def test_inline_spec_reward_values_and_meta(ds: Dataset) -> None:
     info = load_reward(ds, "grass")
     assert info.spec.expression == "-1 + 0.75*grass" and info.bounds == (-1.0, -0.25)
     assert info.k_min == pytest.approx(0.25) and info.k_max == pytest.approx(1.0)
-    assert info.labels["grass"]["key"] == ds.column_set_meta("labels", "grass")["key"]
+    assert info.labels["grass"]["key"] == ds.column_set("labels", "grass").meta["key"]
     assert result.meta["spec"]["expression"] == "-1 + 0.75*grass"
     assert ds.info()["rewards"]["grass"] == {"kind": "-1 + 0.75*grass", "fresh": True}
     assert run_reward(ds, "grass", spec, progress=False).skipped
@@ -151,3 +151,12 @@ def test_unknown_and_stale_labels(ds: Dataset, tmp_path: Path) -> None:
 def test_spec_json_round_trip() -> None:
     spec = parse_spec("-1 + 0.75*grass", fill={"grass": 0.0})
     assert RewardSpec.from_json(spec.to_json()) == spec
+
+
+def test_the_paper_rewards_are_valid_specs() -> None:
+    from datatools.paper_rewards import PAPER_REWARDS
+
+    for reward in PAPER_REWARDS.values():
+        spec = parse_spec(reward.expression)
+        assert spec.labels == [label for label, _ in reward.weights]
+        assert spec.bounds()[1] == reward.base + sum(max(w, 0.0) for _, w in reward.weights) < 0

@@ -27,18 +27,20 @@ def _configs() -> dict[str, list[tuple[type, str, set[str]]]]:
     from datatools.gnm.export import ExportConfig
     from datatools.synth.cli import NESTED
     from datatools.synth.presets import SynthConfig
-    from labelers.classifier import ClassifierConfig
+    from labelers.classifier.config import ClassifierConfig
     from labelers.hsv import HsvConfig
     from planner.evaluation.harness import EvalSettings
     from planner.graph.build import GraphConfig
     from planner.graph.search import SearchConfig
     from planner.graph.service import ServiceConfig
     from planner.iql.config import IQLConfig
+    from planner.iql.evaluate import ValueEvalConfig
     from planner.navigation.navigator import NavConfig
 
     synth = SynthConfig()
     return {
         "train": [(IQLConfig, "", {"preset"})],
+        "eval-values": [(ValueEvalConfig, "", set())],
         "graph build": [(GraphConfig, "", {"batch_size"})],
         "plan": [(SearchConfig, "", set())],
         "viz graph": [(SearchConfig, "", set())],
