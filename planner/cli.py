@@ -64,7 +64,7 @@ def _configure_viz_dataset(ds: argparse.ArgumentParser) -> None:
 
 
 def _configure_viz_graph(gr: argparse.ArgumentParser) -> None:
-    from planner.graph.search import SearchConfig
+    from planner.graph.config import SearchConfig
     from planner.viz.commands import viz_graph_command
 
     gr.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")

@@ -21,8 +21,9 @@ from datatools.dataset import Dataset
 from datatools.paper_rewards import DISTANCE
 from labelers.rewards import load_reward
 from planner.geometry import relative_goal, value_from_steps
+from planner.graph.config import GraphConfig
 from planner.graph.errors import GraphError
-from planner.graph.model import EDGE_COST_MODES, ValueModel, edge_costs
+from planner.graph.model import ValueModel, edge_costs
 from planner.graph.prune import prune_edges
 
 KIND_TEMPORAL = 0
@@ -31,48 +32,6 @@ KIND_NAMES = {KIND_TEMPORAL: "temporal", KIND_LEARNED: "learned"}
 FUSED_POSITION = ("fused_lat", "fused_lon")
 """Frame columns of the position fused from odometry and GPS; nodes take them (and their east/north) where
 a frame has them, so that node poses keep the recording's odometry geometry."""
-
-
-@dataclass
-class GraphConfig:
-    """Hyperparameters of graph building (defaults: the paper, with the corrections in docs/architecture.md)."""
-
-    spacing_m: float = 3.0
-    """Travel distance between consecutive nodes of one traversal."""
-    tau_steps: float = 50.0
-    """Learned edge when the distance head's step estimate d < tau, and d inside the run's goal window
-    (``goal_max_steps``: the distance head and the policy are not trusted beyond the goals they trained
-    on; see :meth:`effective_tau`)."""
-    eta_m: float = 100.0
-    """The paper's cap on the GPS distance of a learned edge."""
-    rho_factor: float = 1.5
-    """The candidate radius is min(eta, rho_factor x the run's 99th-percentile training distance)."""
-    gap_s: float = 1.0
-    """epsilon: no temporal edge across a recording gap longer than this."""
-    edge_cost: str = "undiscounted"
-    """``undiscounted`` (d · V_r / V_dist, floored at 0.5 · k_min · d) or ``neg-v`` (the paper's -V)."""
-    prune: bool = True  # drop each edge that a path through other nodes makes redundant (no cheaper)
-    batch_size: int = 8192
-    """Pairs per call of the heads."""
-    heading_min_travel_m: float = 0.5
-    """Direction-of-travel fallback heading: displacement needed to trust it."""
-
-    def __post_init__(self) -> None:
-        if self.edge_cost not in EDGE_COST_MODES:
-            raise GraphError(
-                f"edge cost {self.edge_cost!r} unknown", field="edge_cost", hint=f"one of {EDGE_COST_MODES}"
-            )
-        for name in ("spacing_m", "tau_steps", "eta_m", "rho_factor", "gap_s"):
-            if not getattr(self, name) > 0:
-                raise GraphError(f"must be > 0, got {getattr(self, name)}", field=name)
-
-    def effective_tau(self, model: Any) -> float:
-        """``tau_steps``, capped at the run's ``goal_max_steps`` where the run says it."""
-        window = getattr(getattr(model, "config", None), "goal_max_steps", None)
-        return float(self.tau_steps if window is None else min(self.tau_steps, float(window)))
-
-    def candidate_radius(self, max_training_rho: float) -> float:
-        return float(min(self.eta_m, self.rho_factor * max_training_rho))
 
 
 # ------------------------------------------------------------------------------------------------ nodes

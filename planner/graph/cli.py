@@ -39,8 +39,7 @@ def _configure_graph(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure_build(build: argparse.ArgumentParser) -> None:
-    from planner.graph.build import GraphConfig
-    from planner.graph.model import EDGE_COST_MODES
+    from planner.graph.config import EDGE_COST_MODES, GraphConfig
 
     build.add_argument("dataset", metavar="DATASET", help="traversals of the target environment")
     build.add_argument("--run", required=True, metavar="RUN_DIR", help="trained run (revind train)")
@@ -69,7 +68,7 @@ def _configure_build(build: argparse.ArgumentParser) -> None:
 
 
 def _configure_plan(plan: argparse.ArgumentParser) -> None:
-    from planner.graph.search import SearchConfig
+    from planner.graph.config import SearchConfig
 
     plan.add_argument("graph", metavar="GRAPH_DIR")
     plan.add_argument("--start", required=True, type=lat_lon, metavar="LAT,LON")
@@ -89,7 +88,7 @@ def _configure_navigate(nav: argparse.ArgumentParser) -> None:
 
 
 def _configure_serve(serve: argparse.ArgumentParser) -> None:
-    from planner.graph.service import ServiceConfig
+    from planner.graph.config import ServiceConfig
 
     serve.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
@@ -102,7 +101,7 @@ def _configure_serve(serve: argparse.ArgumentParser) -> None:
 @keeps_torch_threads
 def _graph_build(args: argparse.Namespace) -> int:
     from datatools.dataset import Dataset
-    from planner.graph.build import GraphConfig
+    from planner.graph.config import GraphConfig
     from planner.graph.storage import build_graph_dir
 
     output = Path(args.output)
@@ -154,8 +153,9 @@ def load_run_dir(path: str | Path) -> Any:
 
 
 def _plan(args: argparse.Namespace) -> int:
+    from planner.graph.config import SearchConfig
     from planner.graph.provenance import load_model_for
-    from planner.graph.search import Planner, SearchConfig
+    from planner.graph.search import Planner
 
     planner = Planner.from_graph_dir(args.graph, load_run=False, config=config_from_args(SearchConfig, args))
     image = None
@@ -171,7 +171,8 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from planner.graph.service import ServiceConfig, run_server
+    from planner.graph.config import ServiceConfig
+    from planner.graph.service import run_server
 
     config = config_from_args(ServiceConfig, args, load_runs=not args.no_run)
     run_server(args.graphs, host=args.host, port=args.port, config=config)

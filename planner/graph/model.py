@@ -11,7 +11,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-EDGE_COST_MODES = ("undiscounted", "neg-v")
+from planner.graph.config import EDGE_COST_MODES
 
 
 @runtime_checkable

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,17 +19,12 @@ from scipy.sparse.csgraph import dijkstra
 
 from datatools.paper_rewards import DISTANCE
 from planner.geometry import relative_goal
+from planner.graph.config import SearchConfig
 from planner.graph.errors import NoRouteError, QueryError
 from planner.graph.model import ValueModel, edge_costs
-from planner.graph.plan import DEFAULT_MAX_JOIN_M, Join, Plan, Waypoint
+from planner.graph.plan import Join, Plan, Waypoint
 from planner.graph.provenance import load_model_for
 from planner.graph.storage import Graph, RewardGraph, load_graph
-
-
-@dataclass
-class SearchConfig:
-    max_join_m: float = DEFAULT_MAX_JOIN_M
-    """A start or goal farther than this from every node is refused (it is off the map)."""
 
 
 def check_latlon(lat: float, lon: float, what: str) -> None:

@@ -22,7 +22,6 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -35,25 +34,13 @@ from starlette.concurrency import run_in_threadpool
 from datatools.errors import RevindError
 from datatools.images import is_jpeg
 from datatools.threads import torch_threads
+from planner.graph.config import SearchConfig, ServiceConfig
 from planner.graph.errors import GraphError, NoRouteError, QueryError
-from planner.graph.plan import DEFAULT_MAX_JOIN_M
 from planner.graph.provenance import load_model_for
-from planner.graph.search import Planner, SearchConfig
+from planner.graph.search import Planner
 from planner.graph.storage import load_graph
 
 log = logging.getLogger("revind.serve")
-
-
-@dataclass
-class ServiceConfig:
-    max_body_bytes: int = 2 * 1024 * 1024
-    """Requests with a larger body are refused with 413 (a 640x480 JPEG in base64 is ~100 KiB)."""
-    load_runs: bool = True
-    """Load each graph's trained run, so starts with an image join by V; otherwise GPS-only."""
-    max_join_m: float = DEFAULT_MAX_JOIN_M  # a start or goal farther than this from every node is refused
-    torch_threads: int = 1
-    """Torch intra-op threads of the serving process, for image requests (requests run in parallel threads
-    instead); set by :func:`run_server` for as long as it serves."""
 
 
 # ------------------------------------------------------------------------------------------ schemas

@@ -33,7 +33,8 @@ from datatools.atomic import atomic_dir, atomic_write_json
 from datatools.dataset import Dataset
 from datatools.errors import OutputExistsError
 from datatools.geo import en_to_latlon, latlon_to_en
-from planner.graph.build import KIND_NAMES, BuildResult, GraphConfig, build_from_dataset
+from planner.graph.build import KIND_NAMES, BuildResult, build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.errors import GraphError
 from planner.graph.model import ValueModel
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from datatools.commandline import config_from_args
 from datatools.viz import log_dataset, stop_viewer, view_recording, web_viewer_url
-from planner.graph.search import SearchConfig
+from planner.graph.config import SearchConfig
 from planner.viz.recording import log_graphs
 
 

@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from planner.graph.config import SearchConfig
 from planner.graph.errors import QueryError
 from planner.graph.plan import DEFAULT_MAX_JOIN_M
-from planner.graph.search import Planner, SearchConfig
+from planner.graph.search import Planner
 from planner.graph.storage import Graph
 
 LatLon = tuple[float, float]

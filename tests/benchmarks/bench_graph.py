@@ -43,7 +43,8 @@ sys.path.insert(0, str(ROOT))
 
 from datatools.geo import en_to_latlon  # noqa: E402
 from planner.geometry import value_from_steps  # noqa: E402
-from planner.graph.build import GraphConfig, NodeSet, build_graph, evaluate_pairs  # noqa: E402
+from planner.graph.build import NodeSet, build_graph, evaluate_pairs  # noqa: E402
+from planner.graph.config import GraphConfig  # noqa: E402
 
 ORIGIN = (37.8715, -122.2590)
 REWARDS = ["grass", "sunny"]
@@ -294,8 +295,9 @@ def bench_queries(graph_dir: Path, queries: int, nx_queries: int) -> dict[str, t
 def serve_child(graph_dir: str, port: int) -> None:
     import uvicorn
 
+    from planner.graph.config import ServiceConfig
     from planner.graph.search import Planner
-    from planner.graph.service import ServiceConfig, create_app
+    from planner.graph.service import create_app
     from planner.graph.storage import load_graph
 
     torch.set_num_threads(1)

@@ -60,7 +60,8 @@ def build_graph_dir(n: int, out: Path) -> object:
     """Build the n-node graph into ``out``; returns the build result (re-written later to replace it)."""
     import torch
 
-    from planner.graph.build import GraphConfig, build_graph
+    from planner.graph.build import build_graph
+    from planner.graph.config import GraphConfig
     from planner.graph.storage import RunLink, write_graph
 
     torch.set_num_threads(1)
@@ -74,8 +75,9 @@ def build_graph_dir(n: int, out: Path) -> object:
 
 def serve_child(graph_dir: str, port: int) -> None:
     """The server process: run_server with planners over the architecture double (no run directory)."""
+    from planner.graph.config import ServiceConfig
     from planner.graph.search import Planner
-    from planner.graph.service import ServiceConfig, run_server
+    from planner.graph.service import run_server
     from planner.graph.storage import load_graph
 
     model = ArchitectureDouble()

@@ -30,9 +30,7 @@ def _configs() -> dict[str, list[tuple[type, str, set[str]]]]:
     from labelers.classifier.config import ClassifierConfig
     from labelers.hsv import HsvConfig
     from planner.evaluation.harness import EvalSettings
-    from planner.graph.build import GraphConfig
-    from planner.graph.search import SearchConfig
-    from planner.graph.service import ServiceConfig
+    from planner.graph.config import GraphConfig, SearchConfig, ServiceConfig
     from planner.iql.config import IQLConfig
     from planner.iql.evaluate import ValueEvalConfig
     from planner.navigation.navigator import NavConfig
@@ -79,7 +77,19 @@ def test_every_config_field_is_a_flag_in_its_commands_help() -> None:
                 assert field_docs(cls).get(f.name), f"{cls.__name__}.{f.name} has no help (a docstring or comment)"
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["info", "--help"], ["label", "--help"], ["convert", "--help"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        ["info", "--help"],
+        ["plan", "--help"],
+        ["graph", "build", "--help"],
+        ["serve", "--help"],
+        ["train", "--help"],
+        ["label", "--help"],
+        ["convert", "--help"],
+    ],
+)
 def test_help_imports_no_heavy_module(argv: list[str]) -> None:
     code = (
         "import json, runpy, sys\n"

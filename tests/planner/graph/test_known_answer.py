@@ -18,7 +18,8 @@ from scipy.spatial import cKDTree
 
 from datatools.paper_rewards import PAPER_REWARDS
 from planner.geometry import value_from_steps
-from planner.graph.build import GraphConfig, NodeSet, build_graph
+from planner.graph.build import NodeSet, build_graph
+from planner.graph.config import GraphConfig
 from planner.graph.search import shortest_path
 
 synth_world = pytest.importorskip("datatools.synth.world", reason="needs the synthetic world (datatools.synth)")

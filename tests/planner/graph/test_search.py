@@ -11,7 +11,8 @@ import pytest
 
 from datatools.geo import en_to_latlon
 from planner.graph import cli as graph_cli
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.errors import NoRouteError, QueryError
 from planner.graph.search import Planner
 from planner.graph.storage import RunLink, load_graph, write_graph

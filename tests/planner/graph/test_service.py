@@ -12,9 +12,10 @@ import httpx
 import pytest
 
 from datatools.geo import en_to_latlon
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig, ServiceConfig
 from planner.graph.search import Planner
-from planner.graph.service import ServiceConfig, create_app, serve_in_thread
+from planner.graph.service import create_app, serve_in_thread
 from planner.graph.storage import RunLink, load_graph, write_graph
 from tests.planner.graph.conftest import GREY_RGB, ORIGIN, ClosedFormRun, jpeg, two_route_tables, write_dataset
 

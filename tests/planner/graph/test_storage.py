@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.errors import GraphError
 from planner.graph.search import Planner
 from planner.graph.storage import DatasetLink, GraphDir, GraphMeta, RunLink, build_graph_dir, load_graph, write_graph

@@ -16,7 +16,8 @@ import pyarrow as pa
 import pytest
 
 from datatools.dataset import Dataset, DatasetWriter
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.navigator import NavConfig, Navigator

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from datatools.geo import en_to_latlon, latlon_to_en
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.episodes import sample_pairs, summarize

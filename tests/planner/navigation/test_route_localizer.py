@@ -14,7 +14,8 @@ import pyarrow as pa
 import pytest
 
 from datatools.geo import en_to_latlon
-from planner.graph.build import GraphConfig, build_from_dataset, select_nodes
+from planner.graph.build import build_from_dataset, select_nodes
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.localization import RouteLocalizer, choose_subgoal
