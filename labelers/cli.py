@@ -417,7 +417,7 @@ def _triple(text: str) -> tuple[int, int, int]:
         values = ()
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f"{text!r} is not H,S,V (three integers)")
-    return values  # type: ignore[return-value]
+    return values
 
 
 def _floats(n: int) -> Any:

@@ -85,7 +85,7 @@ def _convert_bag(args: argparse.Namespace) -> int:
         topics=topics,
         profile=args.profile,
         jpeg_quality=args.jpeg_quality,
-        pose_frames=tuple(f.strip() for f in args.pose_frames.split(",")),  # type: ignore[arg-type]
+        pose_frames=tuple(f.strip() for f in args.pose_frames.split(",")),
     )
     report = convert_bags(
         args.sources,

@@ -454,7 +454,7 @@ class MergedContainer(Container):
         self._stack.close()
 
     @property
-    def fallback_used(self) -> bool:  # type: ignore[override]
+    def fallback_used(self) -> bool:
         return any(p.fallback_used for p in self.parts)
 
     @fallback_used.setter
