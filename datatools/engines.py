@@ -284,11 +284,13 @@ def completed_calls(
                 _drain(queue, on_progress)
                 for fut in done:
                     yield futures[fut], fut.result()
-            _drain(queue, on_progress)
         except BaseException:
             for fut in futures:
                 fut.cancel()
             raise
+    # A worker's progress travels on its own pipe and can land after its result: only once the pool has
+    # shut down (every worker exited, flushing its queue) has all of it arrived.
+    _drain(queue, on_progress)
 
 
 def run_calls(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, **options: Any) -> list[Any]:
