@@ -10,6 +10,7 @@ import struct
 
 import cv2
 import numpy as np
+from cv2.typing import MatLike
 from numpy.typing import NDArray
 
 JPEG_SOI = b"\xff\xd8"
@@ -57,12 +58,21 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def as_bgr8(img: MatLike) -> NDArray[np.uint8]:
+    """An OpenCV result typed as the 8-bit image it is; the same array when it is one (no copy).
+
+    OpenCV's stubs type every result as an array of any integer or float dtype; decodes with
+    ``IMREAD_COLOR`` and resizes of 8-bit images are 8-bit.
+    """
+    return np.asarray(img, dtype=np.uint8)
+
+
 def decode(data: bytes) -> NDArray[np.uint8]:
     """Full-size BGR uint8 image. Raises ValueError when the bytes do not decode."""
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError("image bytes do not decode")
-    return img
+    return as_bgr8(img)
 
 
 def decode_reduced(data: bytes, factor: int) -> NDArray[np.uint8]:
@@ -75,7 +85,7 @@ def decode_reduced(data: bytes, factor: int) -> NDArray[np.uint8]:
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
     if img is None:
         raise ValueError("image bytes do not decode")
-    return img
+    return as_bgr8(img)
 
 
 def best_reduction(src_size: tuple[int, int], dst_size: tuple[int, int]) -> int:
@@ -108,7 +118,7 @@ def decode_resized(
     else:
         img = decode(data)
     if (img.shape[1], img.shape[0]) != tuple(size):
-        img = cv2.resize(img, tuple(size), interpolation=flag)
+        img = as_bgr8(cv2.resize(img, tuple(size), interpolation=flag))
     return img
 
 

@@ -105,7 +105,7 @@ class ImagePayload:
             img = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise BagError("a PNG CompressedImage does not decode", field="image", hint="the bag is corrupt")
-            return images.encode_jpeg(img, quality)
+            return images.encode_jpeg(images.as_bgr8(img), quality)
         return images.encode_jpeg(raw_to_bgr(self), quality)
 
 
@@ -121,7 +121,7 @@ def raw_to_bgr(p: ImagePayload) -> np.ndarray:
             hint="the bag is corrupt",
         )
     rows = buf[: p.step * p.height].reshape(p.height, p.step)[:, :row_bytes]
-    img = rows.reshape(p.height, p.width, channels) if channels > 1 else rows
+    img: np.ndarray = rows.reshape(p.height, p.width, channels) if channels > 1 else rows
     if conversion is not None:
         img = cv2.cvtColor(img, conversion)
     return np.ascontiguousarray(img)

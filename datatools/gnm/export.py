@@ -285,7 +285,7 @@ def export_image(jpeg: bytes, size: tuple[int, int] | None, quality: int) -> byt
         y0 = (h - ch) // 2
         img = img[y0 : y0 + ch]
     if (img.shape[1], img.shape[0]) != (tw, th):
-        img = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
+        img = images.as_bgr8(cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA))
     return images.encode_jpeg(img, quality)
 
 

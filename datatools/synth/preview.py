@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 import pyarrow.parquet as pq
 
+from datatools import images
 from datatools.synth.output import SynthOutput
 from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
 
@@ -83,8 +84,7 @@ def write_previews(out_dir: Path, worlds: dict[str, World] | None = None, sheet_
                 n = h["images/rgb_left"].shape[0]
                 step = int(rng.integers(n))
                 jpg = h["images/rgb_left"][step]
-            im = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
-            im = cv2.resize(im, (240, 180), interpolation=cv2.INTER_AREA)
+            im = cv2.resize(images.decode(jpg), (240, 180), interpolation=cv2.INTER_AREA)
             row = np.flatnonzero((traj == f.traj_id) & (steps == step))
             tag = f"{f.kind[:4]} G{int(grass[row[0]])} S{int(sunny[row[0]])}" if len(row) else f.kind
             h_, w_ = im.shape[:2]

@@ -46,9 +46,11 @@ def smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma_cells: 
     small = (max(2, shape[0] // factor), max(2, shape[1] // factor))
     field = rng.standard_normal(small).astype(np.float32)
     s = sigma_cells / factor
-    field = cv2.GaussianBlur(field, (0, 0), sigmaX=s, sigmaY=s, borderType=cv2.BORDER_REFLECT_101)
+    field = np.asarray(
+        cv2.GaussianBlur(field, (0, 0), sigmaX=s, sigmaY=s, borderType=cv2.BORDER_REFLECT_101), np.float32
+    )
     if factor > 1:
-        field = cv2.resize(field, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+        field = np.asarray(cv2.resize(field, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR), np.float32)
     field -= field.mean()
     field /= max(float(field.std()), 1e-6)
     return field
