@@ -147,7 +147,7 @@ class HsvConfig:
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> HsvConfig:
         known = set(cls.__dataclass_fields__)
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items() if k in known}
+        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items() if k in known}
         return cls(**kw).validate()
 
 
@@ -171,7 +171,7 @@ def preset(name: str, **overrides: Any) -> HsvConfig:
 
 def uses_reduced_decode(config: HsvConfig, src_size: tuple[int, int]) -> bool:
     """Whether ``config`` decodes JPEGs of ``src_size`` (w, h) with libjpeg's DCT scaling (first)."""
-    if config.decode == "full" or images.best_reduction(src_size, tuple(config.size)) == 1:
+    if config.decode == "full" or images.best_reduction(src_size, config.size) == 1:
         return False
     if config.decode == "reduced":
         return True
@@ -182,7 +182,7 @@ def decode_used(config: HsvConfig, src_size: tuple[int, int]) -> str:
     """``full``, ``reduced 1/F`` or ``reduced 1/F, full near the threshold`` (for meta.json and reports)."""
     if not uses_reduced_decode(config, src_size):
         return "full"
-    text = f"reduced 1/{images.best_reduction(src_size, tuple(config.size))}"
+    text = f"reduced 1/{images.best_reduction(src_size, config.size)}"
     return text + ", full near the threshold" if config.decode == "auto" else text
 
 
@@ -203,7 +203,8 @@ class _Detector:
 
     def __init__(self, config: HsvConfig, src_size: tuple[int, int]) -> None:
         self.config = config
-        self.size = tuple(config.size)
+        w, h = config.size
+        self.size = (w, h)
         self.flag = images.INTERPOLATIONS[config.interpolation]
         reduced = uses_reduced_decode(config, src_size)
         self.first_flag = _imread_flag(images.best_reduction(src_size, self.size) if reduced else 1)
@@ -257,7 +258,7 @@ def values_from_counts(counts: NDArray[np.int64], region_size: int, config: HsvC
 
 def label_image(bgr: NDArray[np.uint8], config: HsvConfig) -> float:
     """Label of one decoded BGR image (any size; it is resized to the working size here)."""
-    img = bgr
+    img: np.ndarray = bgr
     if (img.shape[1], img.shape[0]) != tuple(config.size):
         img = cv2.resize(img, tuple(config.size), interpolation=images.INTERPOLATIONS[config.interpolation])
     r0, r1, c0, c1 = config.region_pixels()
@@ -370,7 +371,7 @@ def decode_agreement(jpegs: Sequence[bytes], config: HsvConfig, src_size: tuple[
     return {
         "frames": len(jpegs),
         "region_pixels": det_full.region_size,
-        "reduction": images.best_reduction(src_size, tuple(config.size)),
+        "reduction": images.best_reduction(src_size, config.size),
         "max_count_diff": int(np.abs(red - full).max()) if len(jpegs) else 0,
         "max_count_diff_fraction": float(np.abs(red - full).max() / det_full.region_size) if len(jpegs) else 0.0,
         "reduced_label_agreement": float(np.sum((red > thr) == (full > thr)) / n),

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
 from datatools import images
 from datatools.dataset.checker import check_dataset
@@ -109,7 +110,7 @@ class Dataset:
         """The named columns of every frame (keep ``image`` out of this for large datasets)."""
         return pa.concat_tables([self.read_shard(i, columns) for i in range(self.num_shards)])
 
-    def read_images(self, rows: Sequence[int]) -> list[bytes]:
+    def read_images(self, rows: Sequence[int] | NDArray[np.integer]) -> list[bytes]:
         """JPEG bytes of the frames at global row indices ``rows`` (reads only their row groups)."""
         wanted = np.asarray(rows, dtype=np.int64)
         offsets = self.shard_offsets()
