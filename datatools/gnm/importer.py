@@ -74,16 +74,16 @@ def export_manifest(source: str | Path) -> dict[str, Any]:
 
 def find_trajectories(root: str | Path) -> list[Path]:
     """Trajectory folders (those holding ``traj_data.pkl``) under ``root``, sorted by name."""
-    root = Path(root)
-    if not root.is_dir():
-        raise GnmInputError("no such folder", path=root, hint="pass a GNM data folder (trajectory folders)")
-    if (root / MANIFEST).is_file():
-        root = root / export_manifest(root)["name"]
-    folders = sorted((p for p in root.iterdir() if p.is_dir() and (p / TRAJ_DATA).is_file()), key=lambda p: p.name)
+    folder = Path(root)
+    if not folder.is_dir():
+        raise GnmInputError("no such folder", path=folder, hint="pass a GNM data folder (trajectory folders)")
+    if (folder / MANIFEST).is_file():
+        folder = folder / export_manifest(folder)["name"]
+    folders = sorted((p for p in folder.iterdir() if p.is_dir() and (p / TRAJ_DATA).is_file()), key=lambda p: p.name)
     if not folders:
         raise GnmInputError(
             f"holds no trajectory folder (none has {TRAJ_DATA})",
-            path=root,
+            path=folder,
             hint="pass the data folder whose sub-folders hold 0.jpg ... and traj_data.pkl",
         )
     return folders

@@ -158,11 +158,11 @@ def _check(node: ast.AST, refs: list[Ref]) -> str:
     raise _fail(node, f"{type(node).__name__} is not allowed")
 
 
-def _eval(node: ast.AST, values: Mapping[Ref, NDArray[np.floating]]) -> NDArray | np.float32:
+def _eval(node: ast.AST, values: Mapping[Ref, NDArray[np.floating]]) -> NDArray | np.float32 | np.bool_:
     ref = _ref_of(node)
     if ref is not None:
         return np.asarray(values[ref], dtype=np.float32)
-    if isinstance(node, ast.Constant):
+    if isinstance(node, ast.Constant) and isinstance(node.value, int | float):
         return np.float32(node.value)
     if isinstance(node, ast.UnaryOp):
         arg = _eval(node.operand, values)
@@ -172,7 +172,7 @@ def _eval(node: ast.AST, values: Mapping[Ref, NDArray[np.floating]]) -> NDArray 
     if isinstance(node, ast.BinOp):
         return _ARITH[type(node.op)](_eval(node.left, values), _eval(node.right, values))
     if isinstance(node, ast.Compare):
-        result: NDArray | bool = True
+        result: NDArray | np.bool_ = np.True_
         left = _eval(node.left, values)
         for op, comparator in zip(node.ops, node.comparators, strict=True):
             right = _eval(comparator, values)
