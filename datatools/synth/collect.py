@@ -234,7 +234,7 @@ class RoutePlanner:
         blocked = world.blocked(robot.radius_m + cfg.clearance_m)
         n = (world.shape[0] // k) * k
         self.n_coarse = n // k
-        self.blocked = blocked[:n, :n].reshape(n // k, k, n // k, k).any(axis=(1, 3))
+        self.blocked: np.ndarray = np.any(blocked[:n, :n].reshape(n // k, k, n // k, k), axis=(1, 3))
         terr = world.terrain[:n, :n].reshape(n // k, k, n // k, k)
         self.fractions = {cls: (terr == cls).mean(axis=(1, 3)) for cls in (GRASS, PAVEMENT, PARKING)}
         self.shade_fraction = (~world.sunny[:n, :n]).reshape(n // k, k, n // k, k).mean(axis=(1, 3))

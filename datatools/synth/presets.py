@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from datatools.synth.camera import CameraConfig
 from datatools.synth.collect import ExplorationConfig, RoutePreference, TraversalConfig
@@ -101,7 +102,7 @@ PRESETS: dict[str, SynthConfig] = {
 }
 
 
-def preset_config(name: str, **overrides: object) -> SynthConfig:
+def preset_config(name: str, **overrides: Any) -> SynthConfig:
     if name not in PRESETS:
         raise SynthInputError(f"unknown preset {name!r}", field="--preset", hint=f"one of {sorted(PRESETS)}")
     clean = {k: v for k, v in overrides.items() if v is not None}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from scipy.signal import lfilter
@@ -70,6 +71,10 @@ class StepResult:
     outside: bool  # left the map
 
 
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
+@overload
+def wrap_angle(a: float) -> float: ...
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 

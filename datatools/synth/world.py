@@ -197,7 +197,7 @@ class World:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.terrain.shape  # type: ignore[return-value]
+        return self.terrain.shape
 
     @property
     def size_m(self) -> float:
@@ -235,7 +235,7 @@ class World:
         x = np.radians(latlon[..., 1] - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
         return np.stack([x, y], axis=-1)
 
-    def _lookup(self, raster: np.ndarray, xy: np.ndarray, outside: object) -> np.ndarray:
+    def _lookup(self, raster: np.ndarray, xy: np.ndarray, outside: float) -> np.ndarray:
         rc = self.world_to_cell(xy)
         h, w = raster.shape[:2]
         ok = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)

@@ -100,12 +100,11 @@ def read_blueprint_views(path: str | Path) -> list[BlueprintView]:
                 if values:
                     row[name] = values[-1] if isinstance(values[-1], list) else [values[-1]]
             if len(parts) == 2:
-                views[parts[1]] = BlueprintView(
-                    *(
-                        str((row.get(f"ViewBlueprint:{k}") or [""])[0])
-                        for k in ("class_identifier", "display_name", "space_origin")
-                    )
+                kind, display_name, origin = (
+                    str((row.get(f"ViewBlueprint:{k}") or [""])[0])
+                    for k in ("class_identifier", "display_name", "space_origin")
                 )
+                views[parts[1]] = BlueprintView(kind, display_name, origin)
             else:
                 properties.setdefault(parts[1], {}).update(row)
     for view_id, view in views.items():
