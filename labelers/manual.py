@@ -92,6 +92,7 @@ def _read_csv(text: str, path: Path) -> tuple[str, list[LabelEntry]]:
     if header is None:
         raise LabelInputError("empty file", path=path, field="line 1", hint="header traj_id,start_step,end_step,value")
     cols = tuple(h.strip() for h in header)
+    need: tuple[str, ...]
     if set(INTERVAL_HEADER) <= set(cols):
         fmt, need = "interval-csv", INTERVAL_HEADER
     elif set(FRAME_HEADER) <= set(cols):
@@ -172,7 +173,7 @@ def _json_array_items(text: str, path: Path) -> list[tuple[Any, int]]:
         raise LabelInputError(
             "not a JSON array of tasks", path=path, field="line 1", hint="export from Label Studio as JSON"
         )
-    items = []
+    items: list[tuple[Any, int]] = []
     i = skip(i + 1)
     if i < n and text[i] == "]":
         return items

@@ -239,9 +239,9 @@ def interval(node: Node, box: Mapping[str, Interval]) -> Interval:
     if node.func == "max":
         return (max(a[0] for a in args), max(a[1] for a in args))
     if node.func == "clip":
-        x, lo, hi = args
-        inner = (max(x[0], lo[0]), max(x[1], lo[1]))
-        return (min(inner[0], hi[0]), min(inner[1], hi[1]))
+        x, low, high = args
+        inner = (max(x[0], low[0]), max(x[1], low[1]))
+        return (min(inner[0], high[0]), min(inner[1], high[1]))
     lo, hi = args[0]
     if lo >= 0:
         return (lo, hi)

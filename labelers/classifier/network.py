@@ -26,8 +26,8 @@ def _torch() -> Any:
 
 
 def build_model(size: tuple[int, int]) -> Any:
-    torch = _torch()
-    nn = torch.nn
+    from torch import nn
+
     w, h = size
 
     class SmallCnn(nn.Module):
