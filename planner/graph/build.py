@@ -100,7 +100,7 @@ def select_nodes(frames: pa.Table, config: GraphConfig, row_offset: int = 0) -> 
     sources: list[str] = []
     temporal: list[tuple[int, int]] = []
     temporal_frames: list[tuple[int, int]] = []
-    for a, b in zip(starts, ends, strict=True):
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
         e, nn, t = cols["east"][a:b], cols["north"][a:b], cols["timestamp"][a:b]
         ox, oy = cols["x"][a:b], cols["y"][a:b]
         has_odom = np.isfinite(ox) & np.isfinite(oy)
@@ -403,7 +403,8 @@ def _existing_frames_cache(dataset: Dataset, model: ValueModel) -> np.ndarray | 
         from planner.iql.frames_cache import cache_path, frames_for
     except ImportError:
         return None
-    size = tuple(model.image_size)
+    w, h = model.image_size
+    size = (w, h)
     if not cache_path(dataset, size).is_file():
         return None
     return frames_for(dataset, size=size)

@@ -285,10 +285,13 @@ def build_graph_dir(
     """Build the graphs over ``dataset`` with ``model``, the run loaded from ``run_dir``, and write them
     into ``output``, linked to both (``revind graph build``)."""
     result = build_from_dataset(dataset, model, rewards, config, k_min, progress=progress)
+    origin = dataset.origin
+    if origin is None:  # build_from_dataset refuses such a dataset first
+        raise GraphError("the dataset has no GPS origin", path=dataset.path, field="origin")
     write_graph(
         result,
         output,
-        origin=dataset.origin,
+        origin=origin,
         run=RunLink.of(model, run_dir),
         dataset=DatasetLink(path=str(Path(dataset.path).resolve()), fingerprint=dataset.fingerprint),
         overwrite=overwrite,

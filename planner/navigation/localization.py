@@ -38,7 +38,7 @@ class Localizer:
     def update(self, obs: Observation, linear: float, default_dt: float) -> tuple[float, float] | None:
         dt = default_dt if obs.time is None or self._time is None else max(0.0, obs.time - self._time)
         self._time = obs.time
-        if self.east is not None:
+        if self.east is not None and self.north is not None:
             # the step turned from the last heading to this one: move along the heading half-way between
             prev = obs.heading if self._heading is None else self._heading
             mid = prev + 0.5 * math.atan2(math.sin(obs.heading - prev), math.cos(obs.heading - prev))
@@ -47,12 +47,12 @@ class Localizer:
         self._heading = obs.heading
         if math.isfinite(obs.lat) and math.isfinite(obs.lon):
             e, n = (float(v) for v in self.to_en(obs.lat, obs.lon))
-            if self.east is None:
+            if self.east is None or self.north is None:
                 self.east, self.north = e, n
             else:
                 self.east += self.gain * (e - self.east)
                 self.north += self.gain * (n - self.north)
-        return None if self.east is None else (self.east, self.north)
+        return None if self.east is None or self.north is None else (self.east, self.north)
 
 
 class StepModel(Protocol):

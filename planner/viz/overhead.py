@@ -60,8 +60,8 @@ def log_overhead(
 ) -> None:
     rec.log(f"overhead/{key}/image", rr.EncodedImage(contents=overhead.jpeg, media_type="image/jpeg"), static=True)
     for reward in rewards:
-        drawn = [(r, route_world_xy(r, world)) for r in routes if r.reward == reward]
-        drawn = [(r, xy) for r, xy in drawn if xy is not None and len(xy) >= 2]
+        placed = [(r, route_world_xy(r, world)) for r in routes if r.reward == reward]
+        drawn = [(r, xy) for r, xy in placed if xy is not None and len(xy) >= 2]
         if drawn:
             rec.log(
                 f"overhead/{key}/{entity_part(reward)}/routes",

@@ -98,8 +98,8 @@ def log_graphs(
             reward_map[key] = g_rewards
             edges[key] = log_graph(rec, g, key, g_rewards)
             g_routes = plan_routes(g, plans, g_rewards, max_join_m=max_join_m) if plans else []
-            for r in g_routes:
-                r.graph = key  # two graph directories may share a name; their keys differ
+            for route in g_routes:
+                route.graph = key  # two graph directories may share a name; their keys differ
             log_routes(rec, key, g_routes, g_rewards)
             if g_world is not None:
                 add_true_fractions(g_routes, g_world, g_xy)

@@ -91,6 +91,11 @@ def routes_table(routes: Sequence[RouteSummary]) -> str:
     return "\n".join(lines)
 
 
+def _latlon(point: Sequence[float]) -> LatLon:
+    lat, lon = point
+    return (lat, lon)
+
+
 def plan_routes(
     graph: Graph,
     plans: Sequence[tuple[LatLon, LatLon]],
@@ -104,9 +109,9 @@ def plan_routes(
     out: list[RouteSummary] = []
     for pair, (start, goal) in enumerate(plans):
         for reward in rewards:
-            summary = RouteSummary(graph.name, reward, tuple(start), tuple(goal), pair=pair)
+            summary = RouteSummary(graph.name, reward, _latlon(start), _latlon(goal), pair=pair)
             try:
-                plan = planner.plan(tuple(start), tuple(goal), reward=reward)
+                plan = planner.plan(_latlon(start), _latlon(goal), reward=reward)
             except QueryError as err:
                 summary.error = err.problem
             else:
