@@ -187,10 +187,10 @@ def train_run(dataset_dir: Path, run_dir: Path, settings: DemoSettings, *, resum
     """``revind train DATASET --reward grass --reward sunny -o RUN_DIR --preset cpu`` (``--resume`` a run
     still training, else ``--overwrite``)."""
     from planner.iql.config import IQLConfig, preset
-    from planner.iql.run import read_run_meta
+    from planner.iql.run import RunDir
     from planner.iql.train import train
 
-    config = IQLConfig.from_json(read_run_meta(run_dir)["config"]) if resume else preset("cpu")
+    config = IQLConfig.from_json(RunDir(run_dir).meta.config_json) if resume else preset("cpu")
     if settings.train_steps is not None:
         config = config.replace(steps=settings.train_steps)
     progress = sys.stderr.isatty()
