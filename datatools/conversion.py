@@ -39,6 +39,30 @@ Sink = Callable[[pa.Table, dict[str, Any], list[bytes]], None]
 Item = TypeVar("Item")
 
 
+class TrajectorySink:
+    """Where a source hands its trajectories, in order: whole (call it as a :data:`Sink`) or streamed
+    (:meth:`begin` with the columns but images, :meth:`append` the images piece by piece, :meth:`end`)."""
+
+    def __init__(self, segment: ShardSequenceWriter) -> None:
+        self.segment = segment
+        self.started = 0
+        """Trajectories begun or added (a failure after one was begun leaves rows in the segment)."""
+
+    def __call__(self, table: pa.Table, summary: dict[str, Any], digests: list[bytes]) -> None:
+        self.started += 1
+        self.segment.add_trajectory(table, summary, digests)
+
+    def begin(self, columns: pa.Table, summary: dict[str, Any], image_bytes: Sequence[int] | None = None) -> None:
+        self.started += 1
+        self.segment.begin(columns, summary, image_bytes)
+
+    def append(self, images: pa.Array | pa.ChunkedArray, digests: Sequence[bytes]) -> None:
+        self.segment.append(images, digests)
+
+    def end(self) -> None:
+        self.segment.end()
+
+
 class Source(Protocol[Item]):
     """One input format of ``revind convert``, as the shared driver sees it (see the module docstring)."""
 
@@ -64,8 +88,9 @@ class Source(Protocol[Item]):
         """GPS fixes (lat, lon) of the item in recording order (for the origin; may be lazy)."""
         ...
 
-    def convert(self, item: Item, add: Sink) -> Any:
-        """Read the item, hand each trajectory to ``add`` in order; returns what the report keeps of it."""
+    def convert(self, item: Item, add: TrajectorySink) -> Any:
+        """Read the item, hand each trajectory to ``add`` in order (whole, or streamed); returns what the
+        report keeps of it."""
         ...
 
     def name(self, item: Item) -> str:
@@ -223,16 +248,11 @@ def _convert_item(
 ) -> int | None:
     """Convert one item into ``segment`` under the error policy: the trajectories written, or None when it was
     skipped after writing some (only a task of one item may do that; in a longer one the error is raised)."""
-    written = 0
-
-    def add(table: pa.Table, summary: dict[str, Any], digests: list[bytes]) -> None:
-        nonlocal written
-        segment.add_trajectory(table, summary, digests)
-        written += 1
-
+    add = TrajectorySink(segment)
+    before = segment.result.num_trajectories
     try:
         result.infos.append(source.convert(item, add))
-        return written
+        return add.started
     except RevindError as err:
         error = err
     except Exception as err:  # noqa: BLE001 - the source turns it into one line, or it is re-raised
@@ -240,7 +260,8 @@ def _convert_item(
         if wrapped is None:
             raise
         error = wrapped
-    if on_error != "skip" or (written and segment.result.num_trajectories > written):
+    written = add.started
+    if on_error != "skip" or (written and before > 0):
         raise error
     result.skipped.append((source.name(item), error.one_line()))
     return None if written else 0

@@ -6,14 +6,19 @@ recording order, ``<stem>_s0000``, ``<stem>_s0001``, ... (see :mod:`datatools.ba
 Each source becomes one segment of shards (:meth:`~datatools.dataset.DatasetWriter.segment_writer`), so
 ``--workers N`` converts N sources at once in worker processes that write their shards themselves.
 
-Memory: messages stream through the synchroniser, which holds a short window of images; a trajectory is
-held until it ends (the dataset writer takes whole trajectories, and the heading fit needs all of it), its
-JPEGs packed into Arrow blocks as it grows. ``--max-segment-frames`` (default 2000 frames, ~100 MB of
-50 KB JPEGs) bounds that, which makes peak memory independent of the length of the bag.
+Memory: a recording is read twice, side by side. The first pass runs the synchroniser with each image's
+stamp and size only (its bytes are dropped as soon as it is read) and, per trajectory, builds every column
+but the images, the heading fusion included (:func:`trajectory_columns`); the second pass, one trajectory
+behind it, streams the trajectory's JPEGs to the segment writer in pieces of :data:`PIECE_FRAMES` frames
+(:meth:`~datatools.dataset.ShardSequenceWriter.begin` / ``append`` / ``end``). Peak memory is the
+synchroniser's short window of images, one piece and one row group, whatever the length of a trajectory or
+of the bag; ``--max-segment-frames`` only chooses how long trajectories may be. Measured by
+``python tests/benchmarks/bench_bags.py --one-trajectory``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -32,15 +37,23 @@ from datatools.bags.sync import (
     NS,
     Candidate,
     Matcher,
+    Piece,
     SyncConfig,
     SyncStats,
-    segments,
     select_frames,
     split_on_gaps,
     split_on_stops,
+    trajectory_pieces,
 )
 from datatools.bags.topics import ROLE_TYPES, ROLES, TopicChoice, choose_topics
-from datatools.conversion import Sink, SourceLayout, check_output, find_sources, fixed_list_array, resolve_workers
+from datatools.conversion import (
+    SourceLayout,
+    TrajectorySink,
+    check_output,
+    find_sources,
+    fixed_list_array,
+    resolve_workers,
+)
 from datatools.dataset import DatasetWriter
 from datatools.engines import LOCAL, EngineConfig
 from datatools.errors import RevindError
@@ -48,6 +61,8 @@ from datatools.world_frame import FusionConfig, trajectory_world_frame, world_co
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 CLOCKS = ("header", "log")
+PIECE_FRAMES = 64
+"""Frames handed to the dataset writer at once (about 3 MB of 50 KB JPEGs)."""
 
 
 @dataclass(frozen=True)
@@ -204,16 +219,41 @@ def _decoders(
     return out
 
 
+@dataclass(frozen=True, slots=True)
+class SizedImage:
+    """An image as the first pass keeps it: its size as recorded (the synchroniser's window counts those
+    bytes) and the length of its JPEG in the dataset."""
+
+    nbytes: int
+    jpeg_bytes: int
+
+
+def _sized(decode: Callable[[bytes], tuple[int | None, Any]]) -> Callable[[bytes], tuple[int | None, Any]]:
+    """The decoder of a JPEG passing through as :class:`SizedImage` (other images are encoded once selected)."""
+
+    def sized(raw: bytes) -> tuple[int | None, Any]:
+        stamp, payload = decode(raw)
+        if payload.kind != "jpeg":
+            return stamp, payload
+        return stamp, SizedImage(payload.nbytes, payload.nbytes)
+
+    return sized
+
+
 def _frame_stream(
     container: Container,
     choice: TopicChoice,
     options: BagOptions,
     stats: SyncStats,
     tick: Callable[[int], None],
+    sizes_only: bool = False,
 ) -> Iterator[Candidate]:
-    """Stage 1 of the pipeline: container messages -> matched candidates."""
+    """Stage 1 of the pipeline: container messages -> matched candidates (``sizes_only``: JPEGs as
+    :class:`SizedImage`)."""
     roles = choice.role_of()
     decoders = _decoders(container, choice, options)
+    if sizes_only and choice.image is not None:
+        decoders[choice.image] = _sized(decoders[choice.image])
     matcher = Matcher(options.sync, stats, roles.values())
     log_clock = options.clock == "log"
     n = 0
@@ -274,6 +314,19 @@ def _encode(frames: Iterable[Candidate], options: BagOptions, path: Path) -> Ite
         yield f
 
 
+def _jpeg_sizes(frames: Iterable[Candidate], options: BagOptions, path: Path) -> Iterator[Candidate]:
+    """The first pass's stand-in for :func:`_encode`: images that are not passed through are encoded, and
+    only their JPEG's length is kept."""
+    for f in frames:
+        if not isinstance(f.payload, SizedImage):
+            assert f.payload is not None  # set by the matcher
+            try:
+                f.payload = SizedImage(f.payload.nbytes, len(f.payload.jpeg(options.jpeg_quality)))  # type: ignore[arg-type]
+            except RevindError as err:
+                raise type(err)(err.problem, path=path, field=err.field, hint=err.hint) from None
+        yield f
+
+
 def _nan_cols(rows: list[tuple[float, ...] | None], width: int) -> np.ndarray:
     out = np.full((len(rows), width), np.nan)
     for i, r in enumerate(rows):
@@ -282,7 +335,7 @@ def _nan_cols(rows: list[tuple[float, ...] | None], width: int) -> np.ndarray:
     return out
 
 
-def _binary(blobs: list[bytes]) -> pa.Array:
+def _binary(blobs: list[bytes | memoryview]) -> pa.Array:
     """A binary array from one joined buffer (one copy; appending blob by blob re-grows the buffer)."""
     sizes = [len(b) for b in blobs]
     if sum(sizes) >= 2**31:  # beyond 32-bit offsets: let pyarrow chunk it
@@ -292,32 +345,24 @@ def _binary(blobs: list[bytes]) -> pa.Array:
     return pa.Array.from_buffers(pa.binary(), len(blobs), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(blobs))])
 
 
-def pack_jpegs(block: list[Candidate]) -> None:
-    """Move the JPEGs of ``block`` into one Arrow array held by its first frame."""
-    block[0].jpeg_block = _binary([f.jpeg for f in block])  # type: ignore[misc]
-    for f in block:
-        f.jpeg = None
+@dataclass(frozen=True)
+class TrajectoryPlan:
+    """What the first pass knows of one trajectory before its images stream."""
+
+    columns: pa.Table
+    """Every frame column but ``image``."""
+    summary: dict[str, Any]
+    """The world-frame fit's summary."""
+    stamps: np.ndarray
+    """The frames' stamps (ns): the second pass must select the same frames."""
+    image_bytes: list[int]
+    """The JPEGs' lengths (so the writer cuts shards where it would cut the whole trajectory)."""
 
 
-def _image_column(frames: list[Candidate]) -> pa.ChunkedArray:
-    chunks: list[pa.Array] = []
-    loose: list[bytes] = []
-    for f in frames:
-        if f.jpeg_block is not None:
-            chunks.append(f.jpeg_block)
-        elif f.jpeg is not None:
-            loose.append(f.jpeg)
-    if loose:
-        chunks.append(_binary(loose))
-    if sum(len(c) for c in chunks) != len(frames):
-        raise AssertionError("packed JPEG blocks do not cover the trajectory")
-    return pa.chunked_array(chunks, pa.binary())
-
-
-def segment_table(
+def trajectory_columns(
     frames: list[Candidate], traj_id: str, source: str, options: BagOptions
-) -> tuple[pa.Table, dict[str, Any], list[bytes]]:
-    """One trajectory's frames table, its world-frame fit summary and its images' SHA-256."""
+) -> tuple[pa.Table, dict[str, Any]]:
+    """One trajectory's frame columns, all but ``image``, and its world-frame fit summary."""
     n = len(frames)
     odom = np.array([f.odom for f in frames], dtype=np.float64)
     gps = _nan_cols([f.gps for f in frames], 4)
@@ -331,7 +376,6 @@ def segment_table(
         "traj_id": pa.array([traj_id] * n, pa.string()),
         "step": pa.array(np.arange(n, dtype=np.int32)),
         "timestamp": pa.array(stamps, pa.float64()),
-        "image": _image_column(frames),
         "lat": pa.array(lat),
         "lon": pa.array(lon),
         "x": pa.array(x),
@@ -350,23 +394,73 @@ def segment_table(
         "log_time": pa.array(np.array([f.log_ns for f in frames], np.int64) / NS, pa.float64()),
         "source_file": pa.array([source] * n, pa.string()),
     }
-    return pa.table(columns), world.summary, [f.digest for f in frames]  # type: ignore[misc]
+    return pa.table(columns), world.summary
+
+
+def _selected(
+    container: Container,
+    choice: TopicChoice,
+    options: BagOptions,
+    path: Path,
+    stats: SyncStats,
+    tick: Callable[[int], None],
+    first_pass: bool,
+) -> Iterator[Piece]:
+    """Stages 1 to 5 over one recording: the pieces of its trajectories (the first pass: images' sizes only)."""
+    cfg = options.sync
+    candidates = _frame_stream(container, choice, options, stats, tick, sizes_only=first_pass)
+    selected = select_frames(split_on_gaps(candidates, cfg.max_gap_s, stats), cfg, stats)
+    frames = _jpeg_sizes(selected, options, path) if first_pass else _encode(selected, options, path)
+    return trajectory_pieces(split_on_stops(frames, cfg, stats), cfg, stats, PIECE_FRAMES)
+
+
+def plan_trajectories(parts: list[Path], options: BagOptions, stem: str, source: str) -> Iterator[TrajectoryPlan]:
+    """The first pass over a recording: each trajectory's columns but images, in order.
+
+    Images recorded as JPEG are only measured; others are encoded here too, for the length of their JPEG.
+    """
+    with open_recording(parts) as container:
+        choice = pick_topics(container, options, parts[0])
+        frames: list[Candidate] = []
+        index = 0
+        for piece in _selected(container, choice, options, parts[0], SyncStats(), lambda n: None, True):
+            frames += piece.frames
+            if not piece.last:
+                continue
+            columns, summary = trajectory_columns(frames, f"{stem}_s{index:04d}", source, options)
+            sizes = [f.payload.jpeg_bytes for f in frames]  # type: ignore[union-attr]
+            yield TrajectoryPlan(columns, summary, np.array([f.stamp for f in frames], np.int64), sizes)
+            frames = []
+            index += 1
+
+
+def _changed(path: Path) -> BagError:
+    return BagError(
+        "the second reading selects other frames than the first", path=path, hint="was the bag written to meanwhile?"
+    )
 
 
 def convert_one(
     recording: Path | Sequence[Path],
     options: BagOptions,
-    sink: Sink,
+    sink: TrajectorySink,
     progress: bool = False,
     position: int | None = None,
 ) -> BagReport:
-    """Read one recording (a bag, or several merged) and hand each finished trajectory to ``sink`` in order."""
+    """Read one recording (a bag, or several merged) and stream each trajectory to ``sink`` in order.
+
+    Two readings side by side (see the module docstring): the first plans a trajectory's columns, the
+    second, one trajectory behind, streams its images.
+    """
     parts = [recording] if isinstance(recording, Path) else list(recording)
     path = parts[0]
     report = BagReport(source=" + ".join(map(str, parts)))
     stem = bag_stem(path)
     source_name = "+".join(p.name for p in parts)
-    with open_recording(parts) as container:
+    with (
+        open_recording(parts) as container,
+        contextlib.closing(plan_trajectories(parts, options, stem, source_name)) as plans,
+    ):
         report.container = container.kind
         topics = container.topics
         choice = pick_topics(container, options, path)
@@ -381,18 +475,30 @@ def convert_one(
         total = sum(max(0, topics[t].count) for t in choice.topics())
         bar = tqdm(total=total or None, unit="msg", desc=stem, disable=not progress, position=position, leave=False)
         stats = report.sync
-        cfg = options.sync
-        candidates = _frame_stream(container, choice, options, stats, bar.update)
-        selected = select_frames(split_on_gaps(candidates, cfg.max_gap_s, stats), cfg, stats)
-        pipeline = segments(split_on_stops(_encode(selected, options, path), cfg, stats), cfg, stats, pack_jpegs)
-        for frames in pipeline:
-            traj_id = f"{stem}_s{report.trajectories:04d}"
-            table, summary, digests = segment_table(frames, traj_id, source_name, options)
-            report.trajectories += 1
-            report.frames += len(frames)
-            frames.clear()
-            sink(table, summary, digests)
-            del table, frames  # before the next trajectory accumulates
+        plan: TrajectoryPlan | None = None
+        done = 0  # frames of the current trajectory streamed
+        for piece in _selected(container, choice, options, path, stats, bar.update, False):
+            if piece.first:
+                plan = next(plans, None)
+                if plan is None:
+                    raise _changed(path)
+                sink.begin(plan.columns, plan.summary, plan.image_bytes)
+                done = 0
+            assert plan is not None  # a trajectory's first piece comes first
+            k = len(piece.frames)
+            stamps = np.array([f.stamp for f in piece.frames], np.int64)
+            if not np.array_equal(stamps, plan.stamps[done : done + k]):
+                raise _changed(path)
+            if k:
+                sink.append(_binary([f.jpeg for f in piece.frames]), [f.digest for f in piece.frames])  # type: ignore[misc]
+            done += k
+            report.frames += k
+            piece.frames.clear()
+            if piece.last:
+                sink.end()
+                report.trajectories += 1
+        if next(plans, None) is not None:
+            raise _changed(path)
         bar.close()
         report.fallback_used = container.fallback_used
         for t in choice.topics():
@@ -451,7 +557,7 @@ class BagSource:
     def fixes(self, item: list[Path]) -> Iterator[tuple[float, float]]:
         return gps_fixes(item, self.options)
 
-    def convert(self, item: list[Path], add: Sink) -> BagReport:
+    def convert(self, item: list[Path], add: TrajectorySink) -> BagReport:
         return convert_one(item, self.options, add, self.progress)
 
     def name(self, item: list[Path]) -> str:

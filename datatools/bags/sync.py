@@ -19,8 +19,8 @@ The pipeline, each stage a generator over :class:`Candidate` (one image with wha
    than ``stop_speed``; a stop longer than ``split_on_stop`` seconds ends the trajectory at the frame where
    the robot came to rest and starts the next one at the frame where it moves off; the stationary frames in
    between are dropped (counted). Shorter pauses are kept as they are.
-5. :func:`segments`: trajectories of at least ``min_frames`` frames, cut after ``max_frames`` frames
-   (which bounds memory: the dataset writer takes whole trajectories).
+5. :func:`trajectory_pieces`: trajectories of at least ``min_frames`` frames, cut after ``max_frames``
+   frames (a choice of how long a trajectory may be, not a memory bound: trajectories stream in pieces).
 
 Times are integer nanoseconds throughout, so every container gives the same selection.
 """
@@ -30,9 +30,8 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
 
 from datatools.bags.errors import SyncError
 from datatools.bags.messages import NO_POSE, ImagePayload
@@ -61,7 +60,8 @@ class SyncConfig:
     stop_speed_mps: float = 0.05
     """Below this speed between frames the robot is stopped [--stop-speed]."""
     max_frames: int = 2000
-    """Cut trajectories after this many frames (bounds memory) [--max-segment-frames]."""
+    """Cut trajectories after this many frames: a choice of trajectory length, not a memory bound (a trajectory
+    of any length streams to disk) [--max-segment-frames]."""
     min_frames: int = 2
     """Drop trajectories shorter than this [--min-segment-frames]."""
     stale_s: float = 2.0
@@ -111,8 +111,6 @@ class Candidate:
     new_segment: bool = False
     jpeg: bytes | memoryview | None = None
     digest: bytes = b""
-    jpeg_block: Any = None
-    """Set on the first frame of a packed block: the JPEGs of the block's frames (see :func:`segments`)."""
 
 
 class Stream:
@@ -388,36 +386,56 @@ def split_on_stops(frames: Iterable[Candidate], config: SyncConfig, stats: SyncS
     yield from release(False)
 
 
-def segments(
-    frames: Iterable[Candidate],
-    config: SyncConfig,
-    stats: SyncStats,
-    pack: Callable[[list[Candidate]], None] | None = None,
-    pack_every: int = 64,
-) -> Iterator[list[Candidate]]:
-    """Stage 5: group frames into trajectories of ``min_frames``..``max_frames`` frames.
+@dataclass
+class Piece:
+    """Consecutive frames of one trajectory (:func:`trajectory_pieces`)."""
 
-    ``pack`` is called on each full block of ``pack_every`` frames as a trajectory grows (the converter
-    moves their JPEGs out of Python objects into one Arrow block, so a held trajectory costs its bytes once).
+    frames: list[Candidate]
+    first: bool
+    """The trajectory's first piece."""
+    last: bool
+    """Its last piece (which may hold no frames)."""
+
+
+def trajectory_pieces(
+    frames: Iterable[Candidate], config: SyncConfig, stats: SyncStats, piece_frames: int = 64
+) -> Iterator[Piece]:
+    """Stage 5: trajectories of ``min_frames``..``max_frames`` frames, streamed in pieces of ``piece_frames``.
+
+    A trajectory's frames are held until it has ``min_frames`` (so a short one is dropped before any of it
+    is given out), then handed on ``piece_frames`` at a time: memory is one piece, whatever the length.
     """
-    current: list[Candidate] = []
+    held: list[Candidate] = []
+    count = 0  # frames of the current trajectory so far
+    given = False  # a piece of it was handed on
 
-    def close() -> Iterator[list[Candidate]]:
-        nonlocal current
-        if len(current) >= config.min_frames:
-            yield current
-        elif current:
-            stats.dropped_short += len(current)
-        current = []
+    def close() -> Iterator[Piece]:
+        nonlocal held, count, given
+        if count >= config.min_frames:
+            yield Piece(held, not given, True)
+        elif count:
+            stats.dropped_short += count
+        held, count, given = [], 0, False
 
     for f in frames:
         if f.new_segment:
             yield from close()
-        current.append(f)
-        if pack is not None and len(current) % pack_every == 0:
-            pack(current[-pack_every:])
-        if len(current) >= config.max_frames:
+        held.append(f)
+        count += 1
+        if count >= config.max_frames:
             stats.splits_max_frames += 1
             yield from close()
-            current = []
+        elif len(held) >= piece_frames and count >= config.min_frames:
+            yield Piece(held, not given, False)
+            held, given = [], True
     yield from close()
+
+
+def segments(frames: Iterable[Candidate], config: SyncConfig, stats: SyncStats) -> Iterator[list[Candidate]]:
+    """Stage 5 with each trajectory whole (see :func:`trajectory_pieces`)."""
+    current: list[Candidate] = []
+    for piece in trajectory_pieces(frames, config, stats):
+        current += piece.frames
+        if piece.last:
+            yield current
+            current = []

@@ -7,7 +7,7 @@ import contextlib
 import hashlib
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -69,8 +69,22 @@ class SegmentResult:
     world_frame: list[dict[str, Any]]
 
 
+@dataclass
+class _OpenTrajectory:
+    """A trajectory begun on a :class:`ShardSequenceWriter`: its columns but images, and how far it came."""
+
+    traj: str
+    columns: pa.Table
+    world_frame: dict[str, Any] | None
+    plan: list[list[int]] | None
+    rows: int = 0
+
+
 class ShardSequenceWriter:
-    """Writes whole trajectories into a sequence of bounded frame shards in one folder.
+    """Writes trajectories into a sequence of bounded frame shards in one folder.
+
+    A trajectory comes whole (:meth:`add_trajectory`) or streams: :meth:`begin` with its columns but
+    images, :meth:`append` its images piece by piece, :meth:`end`; both give the same shards.
 
     Shard files are named ``<prefix>NNNNN.parquet``; :class:`DatasetWriter` renames them into the
     dataset's ``part-NNNNN.parquet`` order. Worker processes each run one of these over a contiguous,
@@ -101,6 +115,7 @@ class ShardSequenceWriter:
         self._hasher: FramesHasher | None = None  # created per shard, so an unused writer pickles
         self._pending: list[pa.Table] = []
         self._pending_rows = 0
+        self._open: _OpenTrajectory | None = None
         self.result = SegmentResult([], [], [], None, None, 0, 0.0, None, None, [])
 
     def add_trajectory(
@@ -113,38 +128,116 @@ class ShardSequenceWriter:
         n = table.num_rows
         if n == 0:
             raise DatasetError("empty trajectory", path=self.context or None, field="traj_id")
-        traj_ids = pc.unique(table.column("traj_id")).to_pylist()
-        if len(traj_ids) != 1:
-            raise DatasetError(f"a trajectory must have one traj_id, got {traj_ids[:3]}", field="traj_id")
-        traj = traj_ids[0]
-        res = self.result
-        if res.last_traj is not None and traj <= res.last_traj:
-            raise DatasetError(
-                f"trajectory {traj!r} comes after {res.last_traj!r}: frames must be sorted by traj_id",
-                field="traj_id",
-            )
+        traj = self._check_trajectory(table)
         steps = table.column("step").to_numpy()
         if not np.array_equal(steps, np.arange(n)):
             raise DatasetError(f"steps of {traj!r} are not 0..{n - 1}", field="step")
         table = self._complete(table)
-        if self._schema is None:
-            self._schema = _frames_schema(table.schema)
-            res.schema = self._schema
-        table = table.select(self._schema.names).cast(self._schema)
-        stamps = table.column("timestamp").to_numpy()
-        res.duration_s += float(stamps[-1] - stamps[0]) if n > 1 else 0.0
-        res.first_traj = res.first_traj or traj
-        res.last_traj = traj
-        res.num_trajectories += 1
-        if world_frame is not None:
-            res.world_frame.append({"traj_id": traj, **world_frame})
+        self._check_images(table)
+        table = self._conform(table)
+        self._account(traj, table.column("timestamp").to_numpy(), world_frame)
         if digests is None:
             digests = image_digests(table.column("image").to_pylist())
         elif len(digests) != n:
             raise ValueError("one digest per frame is needed")
         self._append_rows(table, list(digests))
 
+    def begin(
+        self,
+        columns: pa.Table,
+        world_frame: dict[str, Any] | None = None,
+        image_bytes: Sequence[int] | None = None,
+    ) -> None:
+        """Start a trajectory whose images then stream in pieces (:meth:`append`, :meth:`end`).
+
+        ``columns`` are all of the trajectory's rows (steps 0..T-1) with every column but ``image``: small,
+        so a source knows them from a first pass. ``image_bytes`` are the lengths of its images, when
+        known: shards are then cut at the same rows as :meth:`add_trajectory` of the whole trajectory would
+        cut them (same shards, same fingerprints); without them a shard's byte limit is applied to each
+        appended piece. Memory is one piece of images, whatever the length of the trajectory.
+        """
+        if self._open is not None:
+            raise RuntimeError("end() the trajectory before beginning another")
+        n = columns.num_rows
+        if n == 0:
+            raise DatasetError("empty trajectory", path=self.context or None, field="traj_id")
+        if "image" in columns.column_names:
+            raise ValueError("begin() takes the columns without images; append() takes the images")
+        traj = self._check_trajectory(columns)
+        steps = columns.column("step").to_numpy()
+        if not np.array_equal(steps, np.arange(n)):
+            raise DatasetError(f"steps of {traj!r} are not 0..{n - 1}", field="step")
+        columns = self._complete(columns, with_image=False)
+        if self._schema is None:
+            self._schema = _frames_schema(columns.schema)
+            self.result.schema = self._schema
+        names = [name for name in self._schema.names if name != "image"]
+        columns = columns.select(names).cast(pa.schema([self._schema.field(name) for name in names]))
+        plan: list[list[int]] | None = None
+        if image_bytes is not None:
+            if len(image_bytes) != n:
+                raise ValueError("one image length per frame is needed")
+            ends = np.zeros(n + 1, np.int64)
+            np.cumsum(np.asarray(image_bytes, np.int64), out=ends[1:])
+
+            def nbytes(start: int, stop: int) -> int:
+                # what the whole table's slice counts: its other columns, then 4 offset bytes and the data
+                # of each image (the same for any chunking of the image column)
+                rows = stop - start
+                return columns.slice(start, rows).nbytes + 4 * rows + int(ends[stop] - ends[start])
+
+            plan = self._plan_shards(n, nbytes)
+        self._open = _OpenTrajectory(traj, columns, world_frame, plan)
+
+    def append(self, images: pa.Array | pa.ChunkedArray, digests: Sequence[bytes]) -> None:
+        """The next images of the trajectory begun (one digest, :func:`image_digests`, per image)."""
+        current = self._open
+        if current is None:
+            raise RuntimeError("begin() a trajectory before appending to it")
+        k = len(images)
+        if len(digests) != k:
+            raise ValueError("one digest per frame is needed")
+        if k == 0:
+            return
+        if current.rows + k > current.columns.num_rows:
+            raise DatasetError(
+                f"trajectory {current.traj!r} was begun with {current.columns.num_rows} frames, more came",
+                path=self.context or None,
+                field="image",
+            )
+        assert self._schema is not None  # set by begin
+        image_type = self._schema.field("image").type
+        arrays = [
+            images.cast(image_type) if name == "image" else current.columns.column(name).slice(current.rows, k)
+            for name in self._schema.names
+        ]
+        piece = pa.Table.from_arrays(arrays, schema=self._schema)
+        if current.rows == 0:
+            self._check_images(piece)
+        current.rows += k
+        if current.plan is None:
+            self._append_rows(piece, list(digests))
+        else:
+            self._append_planned(piece, list(digests), current.plan)
+
+    def end(self) -> None:
+        """Finish the trajectory begun: every frame given to :meth:`begin` must have been appended."""
+        current = self._open
+        if current is None:
+            raise RuntimeError("no trajectory was begun")
+        n = current.columns.num_rows
+        if current.rows != n:
+            raise DatasetError(
+                f"trajectory {current.traj!r} was begun with {n} frames, {current.rows} came",
+                path=self.context or None,
+                field="image",
+            )
+        self._open = None
+        self._account(current.traj, current.columns.column("timestamp").to_numpy(), current.world_frame)
+
     def close(self) -> SegmentResult:
+        if self._open is not None:
+            raise RuntimeError(f"trajectory {self._open.traj!r} was begun and not ended")
         self._close_shard()
         return self.result
 
@@ -157,13 +250,42 @@ class ShardSequenceWriter:
     def discard(self) -> None:
         """Abort and delete every shard this writer wrote (e.g. a source skipped half-way)."""
         self.abort()
+        self._open = None
         for name in self.result.shards:
             with contextlib.suppress(FileNotFoundError):
                 (self.folder / name).unlink()
         self.result = SegmentResult([], [], [], None, None, 0, 0.0, None, None, [])
 
     # -- internals
-    def _complete(self, table: pa.Table) -> pa.Table:
+    def _check_trajectory(self, table: pa.Table) -> str:
+        """The one traj_id of ``table``, which must come after the trajectories written so far."""
+        traj_ids = pc.unique(table.column("traj_id")).to_pylist()
+        if len(traj_ids) != 1:
+            raise DatasetError(f"a trajectory must have one traj_id, got {traj_ids[:3]}", field="traj_id")
+        traj = traj_ids[0]
+        last = self.result.last_traj
+        if last is not None and traj <= last:
+            raise DatasetError(
+                f"trajectory {traj!r} comes after {last!r}: frames must be sorted by traj_id", field="traj_id"
+            )
+        return traj
+
+    def _conform(self, table: pa.Table) -> pa.Table:
+        if self._schema is None:
+            self._schema = _frames_schema(table.schema)
+            self.result.schema = self._schema
+        return table.select(self._schema.names).cast(self._schema)
+
+    def _account(self, traj: str, stamps: np.ndarray, world_frame: dict[str, Any] | None) -> None:
+        res = self.result
+        res.duration_s += float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
+        res.first_traj = res.first_traj or traj
+        res.last_traj = traj
+        res.num_trajectories += 1
+        if world_frame is not None:
+            res.world_frame.append({"traj_id": traj, **world_frame})
+
+    def _complete(self, table: pa.Table, with_image: bool = True) -> pa.Table:
         lat = table.column("lat").to_numpy(zero_copy_only=False).astype(np.float64)
         lon = table.column("lon").to_numpy(zero_copy_only=False).astype(np.float64)
         if self.origin is None:
@@ -187,10 +309,9 @@ class ShardSequenceWriter:
                 table = table.append_column(col, arr)
         if "heading" not in table.column_names:
             table = table.append_column("heading", pa.array(np.full(len(lat), np.nan), pa.float64()))
-        missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names]
+        missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names and (with_image or c != "image")]
         if missing:
             raise DatasetError(f"frames lack required columns {missing}", field=missing[0])
-        self._check_images(table)
         return table
 
     def _check_images(self, table: pa.Table) -> None:
@@ -210,34 +331,86 @@ class ShardSequenceWriter:
                 hint="convert sources of one camera resolution into one dataset",
             )
 
+    def _take(self, start: int, n: int, rows: int, size: int, nbytes: Callable[[int, int], int]) -> tuple[int, int]:
+        """How many of rows ``start..n`` go into a shard holding ``rows`` rows of ``size`` bytes, and their bytes.
+
+        A shard takes rows up to its row limit; one that holds rows already takes only as many more as fit
+        its byte limit at their average size (at least one).
+        """
+        take = min(self.max_shard_rows - rows, n - start)
+        piece_bytes = nbytes(start, start + take)
+        if rows > 0 and size + piece_bytes > self.max_shard_bytes and take > 1:
+            avg = max(1, piece_bytes // take)
+            fit = max(1, (self.max_shard_bytes - size) // avg)
+            if fit < take:
+                take = int(fit)
+                piece_bytes = nbytes(start, start + take)
+        return take, piece_bytes
+
+    def _full(self, rows: int, size: int) -> bool:
+        return rows >= self.max_shard_rows or size >= self.max_shard_bytes
+
     def _append_rows(self, table: pa.Table, digests: list[bytes]) -> None:
         start = 0
         n = table.num_rows
+
+        def nbytes(a: int, b: int) -> int:
+            return table.slice(a, b - a).nbytes
+
         while start < n:
             if self._writer is None:
                 self._open_shard()
-            assert self._hasher is not None  # opened with the shard
-            room = self.max_shard_rows - self._shard_rows
-            take = min(room, n - start)
-            piece = table.slice(start, take)
-            piece_bytes = piece.nbytes
-            if self._shard_rows > 0 and self._shard_bytes + piece_bytes > self.max_shard_bytes and take > 1:
-                avg = max(1, piece_bytes // take)
-                fit = max(1, (self.max_shard_bytes - self._shard_bytes) // avg)
-                if fit < take:
-                    take = int(fit)
-                    piece = table.slice(start, take)
-                    piece_bytes = piece.nbytes
-            self._hasher.update(piece, digests[start : start + take])
-            self._pending.append(piece)
-            self._pending_rows += take
-            if self._pending_rows >= ROW_GROUP_ROWS:
-                self._flush_pending(final=False)
+            take, piece_bytes = self._take(start, n, self._shard_rows, self._shard_bytes, nbytes)
+            self._write_rows(table.slice(start, take), digests[start : start + take])
             self._shard_rows += take
             self._shard_bytes += piece_bytes
             start += take
-            if self._shard_rows >= self.max_shard_rows or self._shard_bytes >= self.max_shard_bytes:
+            if self._full(self._shard_rows, self._shard_bytes):
                 self._close_shard()
+
+    def _plan_shards(self, n: int, nbytes: Callable[[int, int], int]) -> list[list[int]]:
+        """The cuts :meth:`_append_rows` would make in a whole trajectory of ``n`` rows, as
+        ``[rows, bytes, close]`` runs (``close``: the shard is full after the run), from the current shard on."""
+        rows, size, is_open = self._shard_rows, self._shard_bytes, self._writer is not None
+        plan: list[list[int]] = []
+        start = 0
+        while start < n:
+            if not is_open:
+                rows, size, is_open = 0, 0, True
+            take, piece_bytes = self._take(start, n, rows, size, nbytes)
+            rows += take
+            size += piece_bytes
+            start += take
+            full = self._full(rows, size)
+            is_open = not full
+            plan.append([take, piece_bytes, int(full)])
+        return plan
+
+    def _append_planned(self, table: pa.Table, digests: list[bytes], plan: list[list[int]]) -> None:
+        """Write ``table`` (the next rows of a begun trajectory) along its planned cuts, consuming them."""
+        start = 0
+        while start < table.num_rows:
+            if self._writer is None:
+                self._open_shard()
+            run = plan[0]
+            take = min(run[0], table.num_rows - start)
+            self._write_rows(table.slice(start, take), digests[start : start + take])
+            self._shard_rows += take
+            start += take
+            run[0] -= take
+            if run[0] == 0:
+                plan.pop(0)
+                self._shard_bytes += run[1]
+                if run[2]:
+                    self._close_shard()
+
+    def _write_rows(self, piece: pa.Table, digests: list[bytes]) -> None:
+        assert self._hasher is not None  # opened with the shard
+        self._hasher.update(piece, digests)
+        self._pending.append(piece)
+        self._pending_rows += piece.num_rows
+        if self._pending_rows >= ROW_GROUP_ROWS:
+            self._flush_pending(final=False)
 
     def _flush_pending(self, final: bool) -> None:
         if not self._pending:
