@@ -6,19 +6,18 @@ recording order, ``<stem>_s0000``, ``<stem>_s0001``, ... (see :mod:`datatools.ba
 Each source becomes one segment of shards (:meth:`~datatools.dataset.DatasetWriter.segment_writer`), so
 ``--workers N`` converts N sources at once in worker processes that write their shards themselves.
 
-Memory: a recording is read twice, side by side. The first pass runs the synchroniser with each image's
-stamp and size only (its bytes are dropped as soon as it is read) and, per trajectory, builds every column
-but the images, the heading fusion included (:func:`trajectory_columns`); the second pass, one trajectory
-behind it, streams the trajectory's JPEGs to the segment writer in pieces of :data:`PIECE_FRAMES` frames
+Memory: a recording is read twice. The first pass runs the synchroniser with each image's stamp and size
+only (its bytes are dropped as soon as it is read) and, per trajectory, builds every column but the images,
+the heading fusion included (:func:`trajectory_columns`, a few hundred bytes a frame); the second pass
+streams each trajectory's JPEGs to the segment writer in pieces of :data:`PIECE_FRAMES` frames
 (:meth:`~datatools.dataset.ShardSequenceWriter.begin` / ``append`` / ``end``). Peak memory is the
-synchroniser's short window of images, one piece and one row group, whatever the length of a trajectory or
-of the bag; ``--max-segment-frames`` only chooses how long trajectories may be. Measured by
+synchroniser's short window of images, one piece and one row group besides those columns, whatever the
+length of a trajectory; ``--max-segment-frames`` only chooses how long trajectories may be. Measured by
 ``python tests/benchmarks/bench_bags.py --one-trajectory``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -449,18 +448,17 @@ def convert_one(
 ) -> BagReport:
     """Read one recording (a bag, or several merged) and stream each trajectory to ``sink`` in order.
 
-    Two readings side by side (see the module docstring): the first plans a trajectory's columns, the
-    second, one trajectory behind, streams its images.
+    Two readings (see the module docstring): the first plans every trajectory's columns, the second streams
+    their images.
     """
     parts = [recording] if isinstance(recording, Path) else list(recording)
     path = parts[0]
     report = BagReport(source=" + ".join(map(str, parts)))
     stem = bag_stem(path)
     source_name = "+".join(p.name for p in parts)
-    with (
-        open_recording(parts) as container,
-        contextlib.closing(plan_trajectories(parts, options, stem, source_name)) as plans,
-    ):
+    # the first pass ends before the second starts: two open readers would hold two message indexes
+    plans = iter(list(plan_trajectories(parts, options, stem, source_name)))
+    with open_recording(parts) as container:
         report.container = container.kind
         topics = container.topics
         choice = pick_topics(container, options, path)

@@ -11,6 +11,12 @@ bag and for one twice as long; flat means the 2N figure is about the N one. (Not
 carries the parent's high-water mark across fork+exec into it.)
 
     python tests/benchmarks/bench_bags.py [--images 5000] [--containers rosbag1,rosbag2-mcap] [--repeat 3]
+
+``--one-trajectory``: peak RSS of ``revind convert bag`` on bags that are ONE trajectory of N, 2N and 4N frames
+(``--max-segment-frames`` above the length), beside the floor's, as ratios. Targets: ours(4N) <= 1.05 ours(N);
+ours <= 2 floor + 100 MB.
+
+    python tests/benchmarks/bench_bags.py --one-trajectory [--frames 2000] [--containers rosbag1]
 """
 
 from __future__ import annotations
@@ -103,10 +109,19 @@ print(time.perf_counter() - t, time.process_time() - c, hwm, report.frames)
 """
 
 
+CLI = """
+import sys
+from revind.cli import main
+code = main(sys.argv[1:])
+hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM"))
+print(0, 0, hwm, code or 0)
+"""
+
+
 def measure(code: str, *args: str) -> tuple[float, float, float, int]:
     """(wall s, CPU s, peak RSS MiB, count) of one fresh subprocess."""
     proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, check=True, cwd=ROOT)
-    wall, cpu, hwm_kb, count = proc.stdout.split()
+    wall, cpu, hwm_kb, count = proc.stdout.splitlines()[-1].split()
     return float(wall), float(cpu), int(hwm_kb) / 1024, int(count)
 
 
@@ -120,15 +135,60 @@ def interleaved(repeat: int, bag: Path, container: str) -> tuple[list, list]:
     return floors, ours
 
 
+def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> list[dict]:
+    """Peak RSS of ``revind convert bag`` and of the floor on one-trajectory bags of N, 2N, 4N frames."""
+    rows = []
+    for container in containers:
+        for k in (1, 2, 4):
+            images = round(k * frames * 10 / 4) + 1  # 10 Hz images, 4 Hz frames
+            bag = make_bag(images, container, jpegs)
+            floor = FLOOR_MCAP_ROS1 if container == "mcap-ros1" else FLOOR
+            floor_rss = measure(floor, str(bag), ",".join(TOPICS))[2]
+            out = WORK / "out-one"
+            shutil.rmtree(out, ignore_errors=True)
+            argv = ["convert", "bag", str(bag), "-o", str(out), "--max-segment-frames", str(10 * images)]
+            _w, _c, ours_rss, code = measure(CLI, *argv)
+            meta = json.loads((out / "dataset.json").read_text())
+            if code != 0 or meta["num_trajectories"] != 1:
+                raise SystemExit(f"{bag}: exit {code}, {meta['num_trajectories']} trajectories (expected one)")
+            rows.append(
+                {
+                    "container": container,
+                    "frames": meta["num_frames"],
+                    "floor_peak_rss_mb": round(floor_rss, 1),
+                    "ours_peak_rss_mb": round(ours_rss, 1),
+                    "ours_over_floor": round(ours_rss / floor_rss, 2),
+                    "target_mb": round(2 * floor_rss + 100, 1),
+                }
+            )
+            first = next(r for r in rows if r["container"] == container)
+            print(
+                f"{container:<14} one trajectory of {meta['num_frames']:>5} frames ({k}N): peak RSS ours "
+                f"{ours_rss:6.1f} MB, floor {floor_rss:5.1f} MB = {ours_rss / floor_rss:4.2f}x "
+                f"(target <= 2x + 100 MB = {2 * floor_rss + 100:5.1f} MB); ours/ours(N) "
+                f"{ours_rss / first['ours_peak_rss_mb']:.3f}, floor/floor(N) "
+                f"{floor_rss / first['floor_peak_rss_mb']:.3f} (target <= 1.05)",
+                flush=True,
+            )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=5000)
     parser.add_argument("--containers", default="rosbag1")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--keep", action="store_true", help="keep the generated bags in /tmp")
+    parser.add_argument("--one-trajectory", action="store_true", help="peak RSS at N, 2N, 4N frames, one trajectory")
+    parser.add_argument("--frames", type=int, default=2000, help="N for --one-trajectory")
     args = parser.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     jpegs = camera_jpegs()
+    if args.one_trajectory:
+        print(json.dumps(one_trajectory(args.frames, args.containers.split(","), jpegs), indent=1))
+        if not args.keep:
+            shutil.rmtree(WORK, ignore_errors=True)
+        return
     mean_kb = sum(map(len, jpegs)) / len(jpegs) / 1024
     results = []
     for container in args.containers.split(","):
