@@ -251,6 +251,7 @@ class ShardSequenceWriter:
         """Abort and delete every shard this writer wrote (e.g. a source skipped half-way)."""
         self.abort()
         self._open = None
+        self._schema = None
         for name in self.result.shards:
             with contextlib.suppress(FileNotFoundError):
                 (self.folder / name).unlink()
