@@ -7,22 +7,30 @@ which is several times faster than a full decode followed by a resize.
 from __future__ import annotations
 
 import struct
+from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 JPEG_SOI = b"\xff\xd8"
 JPEG_EOI = b"\xff\xd9"
 _SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-_REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
-
-INTERPOLATIONS = {
-    "area": cv2.INTER_AREA,
-    "linear": cv2.INTER_LINEAR,
-    "nearest": cv2.INTER_NEAREST,
-    "cubic": cv2.INTER_CUBIC,
+_REDUCED_FLAGS = {2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4", 8: "IMREAD_REDUCED_COLOR_8"}
+_INTERPOLATION_FLAGS = {
+    "area": "INTER_AREA",
+    "linear": "INTER_LINEAR",
+    "nearest": "INTER_NEAREST",
+    "cubic": "INTER_CUBIC",
 }
+
+
+def __getattr__(name: str) -> Any:
+    # OpenCV is imported on first use: reading JPEG headers (bag conversion) does not need its memory
+    if name == "INTERPOLATIONS":
+        import cv2
+
+        return {key: getattr(cv2, flag) for key, flag in _INTERPOLATION_FLAGS.items()}
+    raise AttributeError(name)
 
 
 def is_jpeg(data: bytes) -> bool:
@@ -59,6 +67,8 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
 
 def decode(data: bytes) -> NDArray[np.uint8]:
     """Full-size BGR uint8 image. Raises ValueError when the bytes do not decode."""
+    import cv2
+
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError("image bytes do not decode")
@@ -69,10 +79,12 @@ def decode_reduced(data: bytes, factor: int) -> NDArray[np.uint8]:
     """BGR image decoded at 1/``factor`` of its size (``factor`` in 1, 2, 4, 8) by libjpeg's scaling."""
     if factor == 1:
         return decode(data)
+    import cv2
+
     flag = _REDUCED_FLAGS.get(factor)
     if flag is None:
         raise ValueError(f"reduced decode factor must be 1, 2, 4 or 8, not {factor}")
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), getattr(cv2, flag))
     if img is None:
         raise ValueError("image bytes do not decode")
     return img
@@ -100,7 +112,9 @@ def decode_resized(
     With ``reduced`` the JPEG is first decoded at the largest libjpeg reduction that still covers ``size``
     (faster; results differ slightly from a full decode, so callers that must match a reference check it).
     """
-    flag = INTERPOLATIONS[interpolation]
+    import cv2
+
+    flag = getattr(cv2, _INTERPOLATION_FLAGS[interpolation])
     if reduced:
         src = src_size or jpeg_size(data)
         factor = best_reduction(src, size) if src else 1
@@ -113,6 +127,8 @@ def decode_resized(
 
 
 def encode_jpeg(image_bgr: NDArray[np.uint8], quality: int = 90) -> bytes:
+    import cv2
+
     ok, buf = cv2.imencode(".jpg", image_bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("JPEG encoding failed")

@@ -11,7 +11,6 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from datatools import images
@@ -32,13 +31,13 @@ POSE_TYPES = (ODOMETRY, POSE_WITH_COVARIANCE, POSE_STAMPED, TF_MESSAGE)
 NO_POSE = (math.nan,) * 5
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# encoding -> (channels, OpenCV conversion to BGR or None)
-RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
+# encoding -> (channels, name of the OpenCV conversion to BGR or None)
+RAW_ENCODINGS: dict[str, tuple[int, str | None]] = {
     "bgr8": (3, None),
     "8UC3": (3, None),
-    "rgb8": (3, cv2.COLOR_RGB2BGR),
-    "bgra8": (4, cv2.COLOR_BGRA2BGR),
-    "rgba8": (4, cv2.COLOR_RGBA2BGR),
+    "rgb8": (3, "COLOR_RGB2BGR"),
+    "bgra8": (4, "COLOR_BGRA2BGR"),
+    "rgba8": (4, "COLOR_RGBA2BGR"),
     "mono8": (1, None),
     "8UC1": (1, None),
 }
@@ -101,6 +100,8 @@ class ImagePayload:
         """The JPEG (a view into the recorded message for JPEG CompressedImage: no copy until packed)."""
         if self.kind == "jpeg":
             return self.data  # type: ignore[return-value]
+        import cv2  # on first use: JPEG passing through does not need it
+
         if self.kind == "png":
             img = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
@@ -123,7 +124,9 @@ def raw_to_bgr(p: ImagePayload) -> np.ndarray:
     rows = buf[: p.step * p.height].reshape(p.height, p.step)[:, :row_bytes]
     img = rows.reshape(p.height, p.width, channels) if channels > 1 else rows
     if conversion is not None:
-        img = cv2.cvtColor(img, conversion)
+        import cv2
+
+        img = cv2.cvtColor(img, getattr(cv2, conversion))
     return np.ascontiguousarray(img)
 
 
