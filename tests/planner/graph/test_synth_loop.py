@@ -16,7 +16,8 @@ import pyarrow as pa
 import pytest
 
 from datatools.dataset import Dataset, DatasetWriter
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.navigator import NavConfig, Navigator
@@ -73,7 +74,7 @@ def world_and_graph(tmp_path_factory):
     ds = Dataset(root / "ds")
     run = ClosedFormRun(max_training_rho=2.5)
     result = build_from_dataset(ds, run, None, GraphConfig(), k_min={"grass": 0.25})
-    write_graph(result, root / "g", origin=ds.origin, run_info={}, dataset_info={})
+    write_graph(result, root / "g", origin=ds.origin)
     return world, Planner(load_graph(root / "g"), run), run
 
 
