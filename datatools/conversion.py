@@ -52,7 +52,9 @@ class TrajectorySink:
         self.started += 1
         self.segment.add_trajectory(table, summary, digests)
 
-    def begin(self, columns: pa.Table, summary: dict[str, Any], image_bytes: Sequence[int] | None = None) -> None:
+    def begin(
+        self, columns: pa.Table, summary: dict[str, Any], image_bytes: Sequence[int] | np.ndarray | None = None
+    ) -> None:
         self.started += 1
         self.segment.begin(columns, summary, image_bytes)
 

@@ -354,22 +354,52 @@ class TrajectoryPlan:
     """The world-frame fit's summary."""
     stamps: np.ndarray
     """The frames' stamps (ns): the second pass must select the same frames."""
-    image_bytes: list[int]
+    image_bytes: np.ndarray
     """The JPEGs' lengths (so the writer cuts shards where it would cut the whole trajectory)."""
 
 
+@dataclass(frozen=True)
+class FrameValues:
+    """What the first pass keeps of a run of frames: their small values as arrays (NaN where missing)."""
+
+    stamps: np.ndarray
+    """Stamps (ns, int64)."""
+    log_ns: np.ndarray
+    odom: np.ndarray
+    """(n, 5): x, y, yaw, linear and angular velocity."""
+    gps: np.ndarray
+    """(n, 4): lat, lon, altitude, fixed."""
+    cmd: np.ndarray
+    imu: np.ndarray
+    jpeg_bytes: np.ndarray
+    """The length of each frame's JPEG in the dataset."""
+
+    @classmethod
+    def of(cls, frames: list[Candidate]) -> FrameValues:
+        return cls(
+            np.array([f.stamp for f in frames], np.int64),
+            np.array([f.log_ns for f in frames], np.int64),
+            np.array([f.odom for f in frames], dtype=np.float64).reshape(len(frames), 5),
+            _nan_cols([f.gps for f in frames], 4),
+            _nan_cols([f.cmd for f in frames], 2),
+            _nan_cols([f.imu for f in frames], 6),
+            np.array([f.payload.jpeg_bytes for f in frames], np.int64),  # type: ignore[union-attr]
+        )
+
+    @classmethod
+    def join(cls, runs: list[FrameValues]) -> FrameValues:
+        return cls(*(np.concatenate([getattr(r, name) for r in runs]) for name in cls.__dataclass_fields__))
+
+
 def trajectory_columns(
-    frames: list[Candidate], traj_id: str, source: str, options: BagOptions
+    values: FrameValues, traj_id: str, source: str, options: BagOptions
 ) -> tuple[pa.Table, dict[str, Any]]:
     """One trajectory's frame columns, all but ``image``, and its world-frame fit summary."""
-    n = len(frames)
-    odom = np.array([f.odom for f in frames], dtype=np.float64)
-    gps = _nan_cols([f.gps for f in frames], 4)
-    cmd = _nan_cols([f.cmd for f in frames], 2)
-    imu = _nan_cols([f.imu for f in frames], 6)
+    n = len(values.stamps)
+    odom, gps, cmd, imu = values.odom, values.gps, values.cmd, values.imu
     x, y, yaw = odom[:, 0], odom[:, 1], odom[:, 2]
     lat, lon = gps[:, 0], gps[:, 1]
-    stamps = np.array([f.stamp for f in frames], np.int64) / NS
+    stamps = values.stamps / NS
     world = trajectory_world_frame(stamps, lat, lon, x, y, yaw, None, options.world_frame)
     columns: dict[str, pa.Array] = {
         "traj_id": pa.array([traj_id] * n, pa.string()),
@@ -390,7 +420,7 @@ def trajectory_columns(
         "odom_angular_velocity": pa.array(odom[:, 4].astype(np.float32)),
         "imu_angular_velocity": fixed_list_array(imu[:, :3], 3),
         "imu_linear_acceleration": fixed_list_array(imu[:, 3:], 3),
-        "log_time": pa.array(np.array([f.log_ns for f in frames], np.int64) / NS, pa.float64()),
+        "log_time": pa.array(values.log_ns / NS, pa.float64()),
         "source_file": pa.array([source] * n, pa.string()),
     }
     return pa.table(columns), world.summary
@@ -420,16 +450,16 @@ def plan_trajectories(parts: list[Path], options: BagOptions, stem: str, source:
     """
     with open_recording(parts) as container:
         choice = pick_topics(container, options, parts[0])
-        frames: list[Candidate] = []
+        runs: list[FrameValues] = []
         index = 0
         for piece in _selected(container, choice, options, parts[0], SyncStats(), lambda n: None, True):
-            frames += piece.frames
+            runs.append(FrameValues.of(piece.frames))
             if not piece.last:
                 continue
-            columns, summary = trajectory_columns(frames, f"{stem}_s{index:04d}", source, options)
-            sizes = [f.payload.jpeg_bytes for f in frames]  # type: ignore[union-attr]
-            yield TrajectoryPlan(columns, summary, np.array([f.stamp for f in frames], np.int64), sizes)
-            frames = []
+            values = FrameValues.join(runs)
+            columns, summary = trajectory_columns(values, f"{stem}_s{index:04d}", source, options)
+            yield TrajectoryPlan(columns, summary, values.stamps, values.jpeg_bytes)
+            runs = []
             index += 1
 
 

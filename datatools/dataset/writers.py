@@ -146,7 +146,7 @@ class ShardSequenceWriter:
         self,
         columns: pa.Table,
         world_frame: dict[str, Any] | None = None,
-        image_bytes: Sequence[int] | None = None,
+        image_bytes: Sequence[int] | np.ndarray | None = None,
     ) -> None:
         """Start a trajectory whose images then stream in pieces (:meth:`append`, :meth:`end`).
 
