@@ -10,6 +10,7 @@ import struct
 from typing import Any
 
 import numpy as np
+from cv2.typing import MatLike
 from numpy.typing import NDArray
 
 JPEG_SOI = b"\xff\xd8"
@@ -65,6 +66,15 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def as_bgr8(img: MatLike) -> NDArray[np.uint8]:
+    """An OpenCV result typed as the 8-bit image it is; the same array when it is one (no copy).
+
+    OpenCV's stubs type every result as an array of any integer or float dtype; decodes with
+    ``IMREAD_COLOR`` and resizes of 8-bit images are 8-bit.
+    """
+    return np.asarray(img, dtype=np.uint8)
+
+
 def decode(data: bytes) -> NDArray[np.uint8]:
     """Full-size BGR uint8 image. Raises ValueError when the bytes do not decode."""
     import cv2
@@ -72,7 +82,7 @@ def decode(data: bytes) -> NDArray[np.uint8]:
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError("image bytes do not decode")
-    return img
+    return as_bgr8(img)
 
 
 def decode_reduced(data: bytes, factor: int) -> NDArray[np.uint8]:
@@ -87,7 +97,7 @@ def decode_reduced(data: bytes, factor: int) -> NDArray[np.uint8]:
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), getattr(cv2, flag))
     if img is None:
         raise ValueError("image bytes do not decode")
-    return img
+    return as_bgr8(img)
 
 
 def best_reduction(src_size: tuple[int, int], dst_size: tuple[int, int]) -> int:
@@ -122,7 +132,7 @@ def decode_resized(
     else:
         img = decode(data)
     if (img.shape[1], img.shape[0]) != tuple(size):
-        img = cv2.resize(img, tuple(size), interpolation=flag)
+        img = as_bgr8(cv2.resize(img, tuple(size), interpolation=flag))
     return img
 
 
