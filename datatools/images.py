@@ -7,11 +7,13 @@ which is several times faster than a full decode followed by a resize.
 from __future__ import annotations
 
 import struct
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from cv2.typing import MatLike
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # OpenCV itself is imported on first use
+    from cv2.typing import MatLike
 
 JPEG_SOI = b"\xff\xd8"
 JPEG_EOI = b"\xff\xd9"
