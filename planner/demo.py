@@ -186,11 +186,11 @@ def label_and_reward(dataset_dir: Path, settings: DemoSettings) -> None:
 def train_run(dataset_dir: Path, run_dir: Path, settings: DemoSettings, *, resume: bool) -> None:
     """``revind train DATASET --reward grass --reward sunny -o RUN_DIR --preset cpu`` (``--resume`` a run
     still training, else ``--overwrite``)."""
-    from planner.iql.config import IQLConfig, preset
-    from planner.iql.run import read_run_meta
+    from planner.iql.config import preset
+    from planner.iql.run import RunDir
     from planner.iql.train import train
 
-    config = IQLConfig.from_json(read_run_meta(run_dir)["config"]) if resume else preset("cpu")
+    config = RunDir(run_dir).meta.config if resume else preset("cpu")
     if settings.train_steps is not None:
         config = config.replace(steps=settings.train_steps)
     progress = sys.stderr.isatty()
