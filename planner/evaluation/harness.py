@@ -237,11 +237,16 @@ def site_pairs(out: Path, graph: Any, world: Any, settings: EvalSettings, site: 
 
 
 class TrailEnv:
-    """The environment, with the true positions it passed through kept for the record (scoring only)."""
+    """The environment, with the true positions it passed through kept for the record (scoring only).
 
-    def __init__(self, env: Any) -> None:
+    ``shortest_m``: the pair's oracle shortest path (its straight line where the oracle found none), found
+    when the pairs were drawn; the navigator's scoring reads it instead of searching the world again.
+    """
+
+    def __init__(self, env: Any, shortest_m: float) -> None:
         self.env = env
         self.trail = [env.true_xy()]
+        self.shortest_m = shortest_m
 
     def observe(self) -> Any:
         return self.env.observe()
@@ -250,6 +255,9 @@ class TrailEnv:
         obs = self.env.step(linear, angular)
         self.trail.append(self.env.true_xy())
         return obs
+
+    def shortest_path_m(self, latlon: tuple[float, float]) -> float:
+        return float(self.shortest_m)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
@@ -297,7 +305,7 @@ def drive_episode(
     )
     seed = settings.seed * 100_003 + site * 1_009 + int(pair["pair"])
     make = env_factory or (lambda: SynthEnv(world, np.asarray(pair["start_pose"]), render_size, seed=seed))
-    env = TrailEnv(make())
+    env = TrailEnv(make(), shortest)
     res = nav.run(env, tuple(pair["goal_latlon"]))
     trail = np.asarray(env.trail, dtype=np.float64)
     keep = np.unique(np.linspace(0, len(trail) - 1, min(len(trail), TRAIL_POINTS)).round().astype(int))
@@ -493,14 +501,38 @@ def drive_pending(
             if stop_after is not None and done_now >= stop_after:
                 break
             bar.set_postfix_str(f"{method} / {reward} / {pair['bin']}", refresh=False)
-            policy = models.policy(METHODS[method].policy, reward, i)
-            planner = planners[i]
-            rec = drive_episode(planner, planner.model, policy, method, reward, worlds[i], pair, settings, i, render)
+            rec = driven_under_another_reward(episodes, i, method, reward, pair, settings.rewards)
+            if rec is None:
+                policy = models.policy(METHODS[method].policy, reward, i)
+                planner = planners[i]
+                rec = drive_episode(
+                    planner, planner.model, policy, method, reward, worlds[i], pair, settings, i, render
+                )
             episodes.append(rec)
             done_now += 1
             bar.update(1)
     finally:
         bar.close()
+
+
+def driven_under_another_reward(
+    episodes: EpisodeLog, site: int, method: str, reward: str, pair: dict[str, Any], rewards: tuple[str, ...]
+) -> dict[str, Any] | None:
+    """A reward-free method's record of this pair under another reward, relabelled for ``reward`` (its
+    ``same_as`` names the episode driven); None: no such record yet, drive it."""
+    if not METHODS[method].reward_free:
+        return None
+    for other in rewards:
+        key = episode_key(site, method, other, int(pair["pair"]))
+        if other != reward and key in episodes:
+            driven = episodes.records[key]
+            return {
+                **driven,
+                "key": episode_key(site, method, reward, int(pair["pair"])),
+                "reward": reward,
+                "same_as": driven.get("same_as", key),
+            }
+    return None
 
 
 def write_report(

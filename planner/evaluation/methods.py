@@ -13,6 +13,10 @@ ReViND         the task reward's graph              the IQL run's actor of the r
 
 Under the distance reward only ReViND is driven (Table 1): fBC filtered by −1 per step keeps an
 arbitrary half of the data (every trajectory scores the same), and ViNG is ReViND's distance row.
+
+BC and ViNG read no reward (BC's one actor runs under every reward, ViNG plans on the distance graph), so
+their episode on a pair is the same under every reward: it is driven once and its record relabelled for
+the other rewards (``reward_free``).
 """
 
 from __future__ import annotations
@@ -33,6 +37,11 @@ class Method:
     @property
     def flat(self) -> bool:
         return self.graph is None
+
+    @property
+    def reward_free(self) -> bool:
+        """Whether the task's reward changes nothing the method drives (a BC policy, no reward graph)."""
+        return self.policy == "bc" and self.graph != "reward"
 
     def graph_reward(self, reward: str) -> str:
         """The graph (reward name) the navigator plans on; flat methods still localize the goal with it."""

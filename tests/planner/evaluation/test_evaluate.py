@@ -139,3 +139,59 @@ def test_a_killed_evaluation_resumes_without_repeating_or_losing(
     # deterministic for its seed: the same records as the uninterrupted run (the baselines were retrained here)
     whole = {r["key"]: stable(r) for r in records(full[0])}
     assert {r["key"]: stable(r) for r in rows} == {k: whole[k] for k in keys}
+
+
+def test_scoring_reads_the_pairs_oracle_instead_of_searching_the_world(
+    demo: Path, site: Site, full: tuple[Path, dict], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from planner.graph.search import Planner
+    from planner.graph.storage import load_graph
+    from planner.iql.run import load_run
+    from planner.navigation.synth_env import SynthEnv, load_world
+
+    def no_search(self, latlon):
+        raise AssertionError("the pair's oracle length was searched again")
+
+    out, _ = full
+    graph, world, run = load_graph(site.graph), load_world(site.world), load_run(demo / "run")
+    pair = site_pairs(out, graph, world, SETTINGS, 0)[0]
+    whole = {r["key"]: stable(r) for r in records(out)}
+    monkeypatch.setattr(SynthEnv, "shortest_path_m", no_search)
+    r = drive_episode(Planner(graph, run), run, run, "IQL", "grass", world, pair, SETTINGS, 0, (160, 120))
+    assert stable(r) == whole[r["key"]]
+
+
+def test_a_reward_free_method_drives_once_for_every_reward(
+    demo: Path, site: Site, full: tuple[Path, dict], tmp_path: Path
+) -> None:
+    out, _ = full
+    runs = json.loads((out / "evaluation.json").read_text())["runs"]
+    settings = replace(SETTINGS, methods=("BC",), rewards=("grass", "sunny"))
+    evaluate(
+        tmp_path / "shared",
+        [site],
+        demo / "run",
+        settings,
+        baseline_runs={"bc": Path(runs["bc"])},
+        log=lambda _: None,
+        record=False,
+    )
+    by_key = {r["key"]: r for r in records(tmp_path / "shared")}
+    grass, sunny = by_key["0|BC|grass|0"], by_key["0|BC|sunny|0"]
+    assert "same_as" not in grass and sunny["same_as"] == grass["key"] and sunny["reward"] == "sunny"
+    relabelled = ("key", "reward", "same_as")
+    assert {k: v for k, v in sunny.items() if k not in relabelled} == {
+        k: v for k, v in grass.items() if k != "key" and k != "reward"
+    }
+    # driving it under sunny gives the same episode
+    from planner.graph.search import Planner
+    from planner.graph.storage import load_graph
+    from planner.iql.run import load_run
+    from planner.navigation.synth_env import load_world
+
+    graph, world, run = load_graph(site.graph), load_world(site.world), load_run(demo / "run")
+    pair = json.loads((tmp_path / "shared" / "pairs-0.json").read_text())["pairs"][0]
+    driven = drive_episode(
+        Planner(graph, run), run, load_run(runs["bc"]), "BC", "sunny", world, pair, settings, 0, (160, 120)
+    )
+    assert stable(driven) == {k: v for k, v in sunny.items() if k not in ("seconds", "same_as")}
