@@ -1,6 +1,7 @@
-"""The Ray Data engine of column sets: ``read_parquet`` the frame shards, ``map_batches`` the labeler, stage.
+"""The Ray Data engine of column sets: read the frame shards in row-group pieces, ``map_batches`` the labeler, stage.
 
-Only the shards not staged yet are read, and only the columns the job needs plus ``traj_id`` and
+Only the shards not staged yet are read, in the local engine's pieces (:data:`~labelers.engine.PIECE_ROWS`
+rows, whole row groups), one Ray read task each, and only the columns the job needs plus ``traj_id`` and
 ``step``, which place every output row: (traj_id, step) gives the frame's row, hence its shard and its
 row within the shard. Batches may mix shards and arrive in any order; the driver gathers each shard's
 rows and stages the shard through the same :class:`~datatools.dataset.ColumnSetWriter` as the local
@@ -8,8 +9,10 @@ engine as soon as it is complete. A driver killed half-way therefore leaves its 
 and the re-run (on either engine) computes only the rest. A row computed twice (a task re-run after its
 worker died) lands on the same place with the same value.
 
-Blocks are kept small (:data:`BLOCK_BYTES`): a block of JPEGs stays far below Arrow's 2 GiB offset
-limit of ``binary`` columns, and memory does not grow with the dataset. Stateless jobs (HSV) run as Ray
+A read task holds one piece, not one file: ``ray.data.read_parquet`` makes one read task per file, and
+a shard file of up to 256 MB of JPEGs then sits in one worker's memory (which grows with the shard)
+and runs on one CPU. Blocks stay small (:data:`BLOCK_BYTES`): a piece of JPEGs is far below Arrow's
+2 GiB offset limit of ``binary`` columns, and memory does not grow with the dataset. Stateless jobs (HSV) run as Ray
 tasks; stateful ones (the classifier) in an actor pool, so model weights load once per actor. Ray Data
 re-runs a task whose worker died, and restarts a dead actor.
 """
@@ -22,10 +25,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from datatools.dataset import ColumnSetWriter, Dataset
-from datatools.engines import EngineConfig, cluster_cpus, quiet_ray_data, ray_failure, ray_session
+from datatools.dataset import ROW_GROUP_ROWS, ColumnSetWriter, Dataset
+from datatools.engines import EngineConfig, cluster_cpus, import_ray, quiet_ray_data, ray_failure, ray_session
 from datatools.errors import EngineError, RevindError
-from labelers.engine import BatchFn, BatchJob
+from labelers.engine import PIECE_ROWS, BatchFn, BatchJob
 from labelers.frames import FrameIndex
 
 BATCH_ROWS: int | None = None
@@ -35,6 +38,57 @@ tests/benchmarks/bench_ray.py`` measures fixed sizes against it."""
 BLOCK_BYTES = 32 * 2**20
 """Ray Data's target block size for this job."""
 KEY_COLUMNS = ("traj_id", "step")
+
+
+Piece = tuple[str, int, int]
+"""A shard file's path and a row-group-aligned half-open row range ``[start, stop)`` of it."""
+
+
+def shard_pieces(dataset: Dataset, shards: list[int], piece_rows: int = PIECE_ROWS) -> list[Piece]:
+    """The shards cut into pieces of ``piece_rows`` rows (a multiple of the row group), in row order."""
+    if piece_rows % ROW_GROUP_ROWS:
+        raise ValueError(f"piece_rows {piece_rows} is not a multiple of the row group ({ROW_GROUP_ROWS})")
+    rows = dataset.meta.shard_rows
+    return [
+        (str(dataset.shard_path(i)), lo, min(lo + piece_rows, rows[i]))
+        for i in shards
+        for lo in range(0, rows[i], piece_rows)
+    ]
+
+
+def read_piece(path: str, start: int, stop: int, columns: list[str]) -> pa.Table:
+    """Rows ``[start, stop)`` of one shard file, reading only their row groups and ``columns``."""
+    import pyarrow.parquet as pq
+
+    with pq.ParquetFile(path) as f:
+        groups = list(range(start // ROW_GROUP_ROWS, (stop - 1) // ROW_GROUP_ROWS + 1))
+        table = f.read_row_groups(groups, columns=columns, use_threads=False)
+    return table.slice(start - groups[0] * ROW_GROUP_ROWS, stop - start)
+
+
+def piece_datasource(pieces: list[Piece], columns: list[str], row_bytes: int) -> Any:
+    """A Ray Data datasource of one read task per piece (``row_bytes``: in-memory bytes per row, estimated)."""
+    ray = import_ray()
+    from ray.data.block import BlockMetadata
+
+    class PieceDatasource(ray.data.Datasource):  # type: ignore[misc, name-defined]
+        def estimate_inmemory_data_size(self) -> int:
+            return sum(hi - lo for _, lo, hi in pieces) * row_bytes
+
+        def get_read_tasks(self, parallelism: int, per_task_row_limit: int | None = None, **_: Any) -> list[Any]:
+            tasks = []
+            for path, lo, hi in pieces:
+                meta = BlockMetadata(
+                    num_rows=hi - lo, size_bytes=(hi - lo) * row_bytes, exec_stats=None, input_files=(path,)
+                )
+
+                def read(path: str = path, lo: int = lo, hi: int = hi) -> list[pa.Table]:
+                    return [read_piece(path, lo, hi, columns)]
+
+                tasks.append(ray.data.ReadTask(read, meta))
+            return tasks
+
+    return PieceDatasource()
 
 
 def _with_keys(out: pa.Table, batch: pa.Table) -> pa.Table:
@@ -134,16 +188,13 @@ def run_on_ray(
     with ray_session(engine) as ray:
         ctx = ray.data.DataContext.get_current()
         ctx.target_max_block_size = BLOCK_BYTES
-        # The file-per-fragment Parquet reader: the newer one packs a small dataset's files into one read
-        # task, which then runs on one CPU of one node.
-        ctx.use_datasource_v2 = False
         quiet_ray_data(ctx)
         columns = list(dict.fromkeys([*job.columns, *KEY_COLUMNS]))
         path = str(dataset.path)
         assembler = ShardAssembler(dataset, writer, todo)
         try:
-            shards = [str(dataset.shard_path(i)) for i in todo]
-            frames = ray.data.read_parquet(shards).select_columns(columns)  # projected into the read
+            source = piece_datasource(shard_pieces(dataset, todo), columns, _row_bytes(dataset, columns))
+            frames = ray.data.read_datasource(source)
             common = {"batch_size": batch_rows, "batch_format": "pyarrow", "num_cpus": 1}
             if job.stateful:
                 pool = ray.data.ActorPoolStrategy(min_size=1, max_size=cluster_cpus(ray))
@@ -166,3 +217,18 @@ def run_on_ray(
             path=writer.target,
             hint="run the same command again to compute the missing shards",
         )
+
+
+def _row_bytes(dataset: Dataset, columns: list[str]) -> int:
+    """Uncompressed bytes per row of ``columns`` in the first shard's footer (Ray Data's memory planning)."""
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(dataset.shard_path(0)).metadata
+    if meta.num_rows == 0:
+        return 1
+    rg = meta.row_group(0)
+    want = set(columns)
+    size = sum(
+        rg.column(c).total_uncompressed_size for c in range(rg.num_columns) if rg.column(c).path_in_schema in want
+    )
+    return max(1, size // max(1, rg.num_rows))
