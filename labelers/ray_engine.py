@@ -193,8 +193,11 @@ def run_on_ray(
         path = str(dataset.path)
         assembler = ShardAssembler(dataset, writer, todo)
         try:
-            source = piece_datasource(shard_pieces(dataset, todo), columns, _row_bytes(dataset, columns))
-            frames = ray.data.read_datasource(source)
+            pieces = shard_pieces(dataset, todo)
+            source = piece_datasource(pieces, columns, _row_bytes(dataset, columns))
+            # One block per piece: by default Ray Data splits the blocks of a read with fewer than 200
+            # tasks until there are 200, which made a map_batches call of ~20 frames.
+            frames = ray.data.read_datasource(source, override_num_blocks=len(pieces))
             common = {"batch_size": batch_rows, "batch_format": "pyarrow", "num_cpus": 1}
             if job.stateful:
                 pool = ray.data.ActorPoolStrategy(min_size=1, max_size=cluster_cpus(ray))
