@@ -1,8 +1,9 @@
 """Benchmark: the Ray engine against the local engine on the same frames, in one run, as ratios.
 
-    python tests/benchmarks/bench_ray.py [--frames 3000] [--work DIR] [--skip-cluster]
+    python tests/benchmarks/bench_ray.py [--frames 3000] [--scales 1,2,4] [--work DIR] [--skip-cluster]
 
-Frames: 640x480 JPEGs made from the real RECON sample (as in bench_labelers.py), N and 2N of them.
+Frames: 640x480 JPEGs made from the real RECON sample (as in bench_labelers.py), N, 2N and 4N of them
+(one shard file up to 8192 frames or 256 MB, so 2N is one bigger file and 4N two files).
 Figures (frames/s with each):
   (a) ``revind label hsv --preset grass`` on the local engine (2 processes) and on a local Ray with
       2 CPUs, first job of the session (cold: worker processes start) and second (warm);
@@ -10,7 +11,9 @@ Figures (frames/s with each):
   (b) Ray's per-task overhead: a no-op ``ray.remote`` task's round trip, and the same Ray Data job
       with a UDF that only returns the keys (read + scheduling + transfer, no labelling);
   (c) ``map_batches`` batch size: one call per block (the engine's choice) against 256 and 1024 frames;
-  (d) peak memory (PSS of the driver and every Ray or pool process) at N and 2N frames, both engines;
+  (d) peak memory (PSS of the driver and every Ray or pool process) at each size, both engines, with
+      its parts at the peak: driver, raylet, gcs, Ray workers, other Ray processes, and the shared
+      memory among them (the object store's resident pages);
   (e) the IQL frames cache: decoding to 64x48 RGB with 2 threads (its local path) against Ray tasks
       that send the decoded frames back;
   (f) a real cluster on this machine: 1 node with 2 CPUs against 2 nodes with 1 CPU each.
@@ -45,25 +48,59 @@ from tests.labelers.ray_cluster import LocalRayCluster  # noqa: E402
 RAY = EngineConfig("ray")
 
 
+def pss_parts(pid: int) -> tuple[int, int]:
+    """(PSS, its shared-memory part) of one process, in bytes, from /proc/PID/smaps_rollup."""
+    pss = shmem = 0
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key == "Pss":
+                pss = int(value.split()[0]) * 1024
+            elif key == "Pss_Shmem":
+                shmem = int(value.split()[0]) * 1024
+    return pss, shmem
+
+
+def process_kind(proc: psutil.Process, driver: int) -> str:
+    if proc.pid == driver:
+        return "driver"
+    name = proc.name()
+    if "raylet" in name:
+        return "raylet"
+    if "gcs_server" in name:
+        return "gcs"
+    cmd = " ".join(proc.cmdline())
+    if cmd.startswith("ray::") or "default_worker.py" in cmd:
+        return "workers"
+    return "other"
+
+
 class PeakMemory:
-    """Peak summed PSS of a set of processes, sampled every ``period_s`` in a thread."""
+    """Peak summed PSS of a set of processes, sampled every ``period_s`` in a thread, with its parts then."""
 
     def __init__(self, processes: Any, period_s: float = 0.2) -> None:
         self.processes = processes
         self.period_s = period_s
         self.peak = 0
+        self.parts: dict[str, int] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
+        me = os.getpid()
         while not self._stop.is_set():
-            total = 0
+            parts: dict[str, int] = {}
             for p in self.processes():
                 try:
-                    total += p.memory_full_info().pss
-                except psutil.Error:
+                    pss, shmem = pss_parts(p.pid)
+                    kind = process_kind(p, me)
+                except (psutil.Error, OSError):
                     continue
-            self.peak = max(self.peak, total)
+                parts[kind] = parts.get(kind, 0) + pss
+                parts["shared"] = parts.get("shared", 0) + shmem
+            total = sum(v for k, v in parts.items() if k != "shared")
+            if total > self.peak:
+                self.peak, self.parts = total, parts
             self._stop.wait(self.period_s)
 
     def __enter__(self) -> PeakMemory:
@@ -73,6 +110,10 @@ class PeakMemory:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join()
+
+
+def size_key(engine: str, scale: int) -> str:
+    return f"{engine}_{scale if scale > 1 else ''}N"
 
 
 def own_tree() -> list[psutil.Process]:
@@ -88,12 +129,18 @@ def timed_hsv(ds: Dataset, engine: EngineConfig, *, batch_rows: Any = "default",
         re_mod.BATCH_ROWS = batch_rows
     try:
         with PeakMemory(memory or own_tree) as mem:
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
             hsv.run_hsv(ds, "bench", hsv.preset("grass"), workers=2, force=True, progress=False, engine=engine)
-            dt = time.perf_counter() - t0
+            dt, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     finally:
         re_mod.BATCH_ROWS = saved
-    return {"s": round(dt, 2), "fps": round(ds.num_frames / dt, 1), "peak_pss_mb": round(mem.peak / 2**20)}
+    return {
+        "s": round(dt, 2),
+        "fps": round(ds.num_frames / dt, 1),
+        "driver_cpu_s": round(cpu, 2),
+        "peak_pss_mb": round(mem.peak / 2**20),
+        "at_peak_mb": {k: round(v / 2**20) for k, v in sorted(mem.parts.items())},
+    }
 
 
 def keys_only(dataset_path: str, params: dict[str, Any]) -> BatchFn:
@@ -185,23 +232,28 @@ def cluster_run(ds: Dataset, head_cpus: int, worker_cpus: tuple[int, ...]) -> di
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000)
+    parser.add_argument("--scales", default="1,2,4", help="dataset sizes for the memory figures, in units of N")
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "revind-bench")
     parser.add_argument("--skip-cluster", action="store_true")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     import ray
 
-    small = augmented_recon_dataset(args.work, args.frames)
-    big = augmented_recon_dataset(args.work, 2 * args.frames)
-    print(f"load: {os.getloadavg()}; cpu: {os.cpu_count()} cores; frames N={small.num_frames}, 2N={big.num_frames}")
+    scales = sorted({1, 2, *(int(k) for k in args.scales.split(","))})
+    sized = {k: augmented_recon_dataset(args.work, k * args.frames) for k in scales}
+    small = sized[1]
+    shards = ", ".join(f"{k}N={d.num_frames} in {d.num_shards} shards" for k, d in sized.items())
+    print(f"load: {os.getloadavg()}; cpu: {os.cpu_count()} cores; frames {shards}")
     out: dict[str, Any] = {}
-    out["local_N"] = timed_hsv(small, EngineConfig())
-    out["local_2N"] = timed_hsv(big, EngineConfig())
+    for k, ds in sized.items():
+        out[size_key("local", k)] = timed_hsv(ds, EngineConfig())
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=200 * 2**20)
     try:
         out["ray_cold_N"] = timed_hsv(small, RAY)
         out["ray_warm_N"] = timed_hsv(small, RAY)
-        out["ray_warm_2N"] = timed_hsv(big, RAY)
+        for k, ds in sized.items():
+            if k > 1:
+                out[size_key("ray_warm", k)] = timed_hsv(ds, RAY)
         out["local_N_again"] = timed_hsv(small, EngineConfig())  # its memory figure includes the idle Ray
         for rows in (256, 1024):
             out[f"ray_batch_{rows}_N"] = timed_hsv(small, RAY, batch_rows=rows)
@@ -227,8 +279,12 @@ def main() -> None:
         f"= {o['noop_job_s'] / out['ray_warm_N']['s']:.2f} of the labelling job's time"
     )
     for eng in ("local", "ray_warm"):
-        a, b = out[f"{eng}_N"]["peak_pss_mb"], out[f"{eng}_2N"]["peak_pss_mb"]
-        print(f"peak PSS {eng}: {a} MB at N, {b} MB at 2N ({b / max(a, 1):.2f}x; flat = 1.0)")
+        a = out[size_key(eng, 1)]["peak_pss_mb"]
+        grown = ", ".join(f"{out[size_key(eng, k)]['peak_pss_mb']} MB at {k}N" for k in scales if k > 1)
+        worst = max(out[size_key(eng, k)]["peak_pss_mb"] for k in scales) / max(a, 1)
+        print(f"peak PSS {eng}: {a} MB at N, {grown} (largest {worst:.2f}x of N; flat = 1.0)")
+        for k in scales:
+            print(f"    {k}N, parts at the peak (MB): {out[size_key(eng, k)]['at_peak_mb']}")
     fc = out["frames_cache"]
     print(
         f"frames cache decode, ray / local threads: {fc['ray_over_local']}x "

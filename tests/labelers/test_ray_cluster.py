@@ -53,12 +53,22 @@ def frames(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, pa.Table]
     return ds, ds.read_column_set("labels", "local")
 
 
+@pytest.fixture(scope="module")
+def one_shard(tmp_path_factory: pytest.TempPathFactory) -> tuple[Dataset, pa.Table]:
+    ds, _ = grass_pattern_dataset(tmp_path_factory.mktemp("cl1") / "ds", num_traj=4, steps=512)
+    assert ds.num_shards == 1
+    hsv.run_hsv(ds, "local", hsv.preset("grass"), workers=2, progress=False)
+    return ds, ds.read_column_set("labels", "local")
+
+
 def nodes_seen(trace: Path) -> set[str]:
     return {p.name.split("-")[0] for p in trace.iterdir()}
 
 
-def test_two_nodes_run_the_job(cluster: LocalRayCluster, frames: tuple[Dataset, pa.Table], tmp_path: Path) -> None:
-    ds, want = frames
+def test_two_nodes_run_the_job_of_one_shard(
+    cluster: LocalRayCluster, one_shard: tuple[Dataset, pa.Table], tmp_path: Path
+) -> None:
+    ds, want = one_shard  # one file: its row-group pieces are the tasks
     params = slow_params(pause_s=0.3, trace_dir=str(tmp_path))
     run_slow(ds, "both", params, address=cluster.address)
     assert ds.read_column_set("labels", "both").equals(want)

@@ -44,6 +44,13 @@ def sharded(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     return ds
 
 
+@pytest.fixture(scope="module")
+def one_shard(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    ds, _ = grass_pattern_dataset(tmp_path_factory.mktemp("ray1") / "ds", num_traj=2, steps=330)
+    assert ds.num_shards == 1 and ds.num_frames == 660
+    return ds
+
+
 def snapshot(ds: Dataset, name: str) -> tuple[pa.Table, dict[str, Any]]:
     meta = ds.column_set("labels", name).meta
     return ds.read_column_set("labels", name), {k: v for k, v in meta.items() if k not in VOLATILE}
@@ -72,6 +79,26 @@ def test_hsv_on_ray_equals_the_local_engine_and_resumes_its_staging(sharded: Dat
     )
     assert res.resumed == [0, 3] and res.computed == [1, 2, 4, 5]
     assert sharded.read_column_set("labels", "resumed").equals(want_table)
+
+
+def test_a_shard_is_read_in_row_group_pieces_that_cover_it_once(one_shard: Dataset) -> None:
+    from labelers.ray_engine import read_piece, shard_pieces
+
+    pieces = shard_pieces(one_shard, [0])
+    assert [(lo, hi) for _, lo, hi in pieces] == [(0, 512), (512, 660)]
+    whole = one_shard.read_shard(0, ["traj_id", "step", "image"])
+    got = pa.concat_tables(read_piece(path, lo, hi, ["traj_id", "step", "image"]) for path, lo, hi in pieces)
+    assert got.equals(whole)
+    assert [(lo, hi) for _, lo, hi in shard_pieces(one_shard, [0], piece_rows=1024)] == [(0, 660)]
+    with pytest.raises(ValueError, match="multiple of the row group"):
+        shard_pieces(one_shard, [0], piece_rows=300)
+
+
+def test_hsv_on_ray_of_a_shard_of_several_pieces_equals_the_local_engine(one_shard: Dataset) -> None:
+    config = hsv.preset("grass")
+    hsv.run_hsv(one_shard, "local", config, workers=2, progress=False)
+    hsv.run_hsv(one_shard, "ray", config, progress=False, engine=RAY)
+    assert one_shard.read_column_set("labels", "ray").equals(one_shard.read_column_set("labels", "local"))
 
 
 def test_classifier_in_a_ray_actor_pool_equals_the_local_engine(sharded: Dataset) -> None:
