@@ -9,11 +9,11 @@ engine as soon as it is complete. A driver killed half-way therefore leaves its 
 and the re-run (on either engine) computes only the rest. A row computed twice (a task re-run after its
 worker died) lands on the same place with the same value.
 
-A read task holds one piece, not one file: ``ray.data.read_parquet`` makes one read task per file, and
-a shard file of up to 256 MB of JPEGs then sits in one worker's memory (which grows with the shard)
-and runs on one CPU. Blocks stay small (:data:`BLOCK_BYTES`): a piece of JPEGs is far below Arrow's
-2 GiB offset limit of ``binary`` columns, and memory does not grow with the dataset. Stateless jobs (HSV) run as Ray
-tasks; stateful ones (the classifier) in an actor pool, so model weights load once per actor. Ray Data
+A read task holds one piece, not one file: ``ray.data.read_parquet`` makes one read task per file, so
+a shard of up to 256 MB of JPEGs would sit in one worker's memory (which then grows with the shard)
+and run on one CPU. Each piece is one block (:data:`BLOCK_BYTES` at most), far below Arrow's 2 GiB
+offset limit of ``binary`` columns, so memory does not grow with the dataset. Stateless jobs (HSV) run
+as Ray tasks; stateful ones (the classifier) in an actor pool, so model weights load once per actor. Ray Data
 re-runs a task whose worker died, and restarts a dead actor.
 """
 
@@ -40,8 +40,8 @@ BLOCK_BYTES = 32 * 2**20
 KEY_COLUMNS = ("traj_id", "step")
 
 
-Piece = tuple[str, int, int]
-"""A shard file's path and a row-group-aligned half-open row range ``[start, stop)`` of it."""
+Piece = tuple[int, int, int]
+"""A shard's index and a half-open row range ``[start, stop)`` of it that starts on a row group."""
 
 
 def shard_pieces(dataset: Dataset, shards: list[int], piece_rows: int = PIECE_ROWS) -> list[Piece]:
@@ -49,25 +49,15 @@ def shard_pieces(dataset: Dataset, shards: list[int], piece_rows: int = PIECE_RO
     if piece_rows % ROW_GROUP_ROWS:
         raise ValueError(f"piece_rows {piece_rows} is not a multiple of the row group ({ROW_GROUP_ROWS})")
     rows = dataset.meta.shard_rows
-    return [
-        (str(dataset.shard_path(i)), lo, min(lo + piece_rows, rows[i]))
-        for i in shards
-        for lo in range(0, rows[i], piece_rows)
-    ]
+    return [(i, lo, min(lo + piece_rows, rows[i])) for i in shards for lo in range(0, rows[i], piece_rows)]
 
 
-def read_piece(path: str, start: int, stop: int, columns: list[str]) -> pa.Table:
-    """Rows ``[start, stop)`` of one shard file, reading only their row groups and ``columns``."""
-    import pyarrow.parquet as pq
+def piece_datasource(dataset: Dataset, pieces: list[Piece], columns: list[str], row_bytes: int) -> Any:
+    """A Ray Data datasource of one read task per piece, each reading only its row groups and ``columns``.
 
-    with pq.ParquetFile(path) as f:
-        groups = list(range(start // ROW_GROUP_ROWS, (stop - 1) // ROW_GROUP_ROWS + 1))
-        table = f.read_row_groups(groups, columns=columns, use_threads=False)
-    return table.slice(start - groups[0] * ROW_GROUP_ROWS, stop - start)
-
-
-def piece_datasource(pieces: list[Piece], columns: list[str], row_bytes: int) -> Any:
-    """A Ray Data datasource of one read task per piece (``row_bytes``: in-memory bytes per row, estimated)."""
+    ``row_bytes``: the estimated in-memory bytes of a row, for Ray Data's memory planning.
+    """
+    path = str(dataset.path)
     ray = import_ray()
     from ray.data.block import BlockMetadata
 
@@ -77,13 +67,14 @@ def piece_datasource(pieces: list[Piece], columns: list[str], row_bytes: int) ->
 
         def get_read_tasks(self, parallelism: int, per_task_row_limit: int | None = None, **_: Any) -> list[Any]:
             tasks = []
-            for path, lo, hi in pieces:
+            for shard, lo, hi in pieces:
+                files = (str(dataset.shard_path(shard)),)
                 meta = BlockMetadata(
-                    num_rows=hi - lo, size_bytes=(hi - lo) * row_bytes, exec_stats=None, input_files=(path,)
+                    num_rows=hi - lo, size_bytes=(hi - lo) * row_bytes, exec_stats=None, input_files=files
                 )
 
-                def read(path: str = path, lo: int = lo, hi: int = hi) -> list[pa.Table]:
-                    return [read_piece(path, lo, hi, columns)]
+                def read(shard: int = shard, lo: int = lo, hi: int = hi) -> list[pa.Table]:
+                    return [Dataset(path).read_shard(shard, columns, (lo, hi))]
 
                 tasks.append(ray.data.ReadTask(read, meta))
             return tasks
@@ -194,7 +185,7 @@ def run_on_ray(
         assembler = ShardAssembler(dataset, writer, todo)
         try:
             pieces = shard_pieces(dataset, todo)
-            source = piece_datasource(pieces, columns, _row_bytes(dataset, columns))
+            source = piece_datasource(dataset, pieces, columns, _row_bytes(dataset, columns))
             # One block per piece: by default Ray Data splits the blocks of a read with fewer than 200
             # tasks until there are 200, which made a map_batches call of ~20 frames.
             frames = ray.data.read_datasource(source, override_num_blocks=len(pieces))

@@ -81,15 +81,12 @@ def test_hsv_on_ray_equals_the_local_engine_and_resumes_its_staging(sharded: Dat
     assert sharded.read_column_set("labels", "resumed").equals(want_table)
 
 
-def test_a_shard_is_read_in_row_group_pieces_that_cover_it_once(one_shard: Dataset) -> None:
-    from labelers.ray_engine import read_piece, shard_pieces
+def test_a_shard_is_read_in_row_group_pieces_that_cover_it_once(one_shard: Dataset, sharded: Dataset) -> None:
+    from labelers.ray_engine import shard_pieces
 
-    pieces = shard_pieces(one_shard, [0])
-    assert [(lo, hi) for _, lo, hi in pieces] == [(0, 512), (512, 660)]
-    whole = one_shard.read_shard(0, ["traj_id", "step", "image"])
-    got = pa.concat_tables(read_piece(path, lo, hi, ["traj_id", "step", "image"]) for path, lo, hi in pieces)
-    assert got.equals(whole)
-    assert [(lo, hi) for _, lo, hi in shard_pieces(one_shard, [0], piece_rows=1024)] == [(0, 660)]
+    assert shard_pieces(one_shard, [0]) == [(0, 0, 512), (0, 512, 660)]
+    assert shard_pieces(one_shard, [0], piece_rows=1024) == [(0, 0, 660)]
+    assert shard_pieces(sharded, [1, 5]) == [(1, 0, 512), (5, 0, 208)]
     with pytest.raises(ValueError, match="multiple of the row group"):
         shard_pieces(one_shard, [0], piece_rows=300)
 
