@@ -38,7 +38,7 @@ def local_ray() -> Any:
 
 @pytest.fixture(scope="module")
 def sharded(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    # 5 shards of 512 rows and one of 208: batches of 256 cross no shard edge, but Ray may split blocks anywhere.
+    # 5 shards of 512 rows and one of 260: batches of 256 cross no shard edge, but Ray may split blocks anywhere.
     ds, _ = grass_pattern_dataset(tmp_path_factory.mktemp("ray") / "ds", num_traj=6, steps=470, max_shard_rows=512)
     assert ds.num_shards == 6
     return ds
@@ -86,7 +86,7 @@ def test_a_shard_is_read_in_row_group_pieces_that_cover_it_once(one_shard: Datas
 
     assert shard_pieces(one_shard, [0]) == [(0, 0, 512), (0, 512, 660)]
     assert shard_pieces(one_shard, [0], piece_rows=1024) == [(0, 0, 660)]
-    assert shard_pieces(sharded, [1, 5]) == [(1, 0, 512), (5, 0, 208)]
+    assert shard_pieces(sharded, [1, 5]) == [(1, 0, 512), (5, 0, 260)]
     with pytest.raises(ValueError, match="multiple of the row group"):
         shard_pieces(one_shard, [0], piece_rows=300)
 
