@@ -12,8 +12,8 @@ Figures (frames/s with each):
       with a UDF that only returns the keys (read + scheduling + transfer, no labelling);
   (c) ``map_batches`` batch size: one call per block (the engine's choice) against 256 and 1024 frames;
   (d) peak memory (PSS of the driver and every Ray or pool process) at each size, both engines, with
-      its parts at the peak: driver, raylet, gcs, Ray workers, other Ray processes, and the shared
-      memory among them (the object store's resident pages);
+      its parts at the peak: driver, local pool workers, raylet, gcs, Ray workers, other Ray processes,
+      and the shared memory among them (the object store's resident pages);
   (e) the IQL frames cache: decoding to 64x48 RGB with 2 threads (its local path) against Ray tasks
       that send the decoded frames back;
   (f) a real cluster on this machine: 1 node with 2 CPUs against 2 nodes with 1 CPU each.
@@ -72,6 +72,8 @@ def process_kind(proc: psutil.Process, driver: int) -> str:
     cmd = " ".join(proc.cmdline())
     if cmd.startswith("ray::") or "default_worker.py" in cmd:
         return "workers"
+    if cmd == " ".join(psutil.Process(driver).cmdline()):
+        return "pool"  # the local engine's forked workers
     return "other"
 
 
