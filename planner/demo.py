@@ -6,9 +6,9 @@ convert both to datasets, label grass and sunny with the HSV presets, build the 
 traversals, plan the same start/goal pairs under each reward, score each route against the world's true
 terrain, write rerun recordings and print one table row per reward.
 
-Every stage runs the same code as its ``revind`` command. Stages whose output exists are reused, so a
-killed demo re-run with the same ``-o`` resumes; ``--fresh`` starts over. ``--preset tiny`` makes a
-seconds-long version for tests and notebooks.
+Every stage calls the Python API its ``revind`` command calls, with that command's defaults. Stages
+whose output exists are reused, so a killed demo re-run with the same ``-o`` resumes; ``--fresh`` starts
+over. ``--preset tiny`` makes a seconds-long version for tests and notebooks.
 """
 
 from __future__ import annotations
@@ -66,14 +66,6 @@ def _stage(name: str, started: float) -> None:
     print(f"[{time.perf_counter() - started:6.1f} s] {name}", file=sys.stderr, flush=True)
 
 
-def _cli(argv: list[str]) -> Any:
-    """Run one ``revind`` subcommand in-process (the same parser and handler as the command line)."""
-    from revind.cli import build_parser
-
-    args = build_parser().parse_args(argv)
-    return args.func(args)
-
-
 def run_demo(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(tempfile.mkdtemp(prefix="revind-demo-"))
     if args.fresh and out.exists():
@@ -107,48 +99,28 @@ def _heldout_world(synth_dir: Path) -> Path:
 def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     """Every stage of the demo under ``out``; returns the route table (per reward)."""
     started = time.perf_counter()
-    workers = [] if settings.workers is None else ["--workers", str(settings.workers)]
     synth_dir = out / "synth"
     if not SynthOutput.is_output(synth_dir):
         _stage(f"synthesize the {settings.synth_preset} world", started)
-        _cli(["synth", str(synth_dir), "--preset", settings.synth_preset, "--seed", str(settings.seed), *workers])
+        synthesize(synth_dir, settings)
     datasets = {"train": (out / "train", "train", "exploration"), "target": (out / "target", "heldout", "traversal")}
     for key, (path, split, kind) in datasets.items():
         if not (path / "dataset.json").is_file():
             _stage(f"convert the {split} world's {kind} drives -> {path.name}", started)
             files = SynthOutput.load(synth_dir).drive_files(split, kind)
             convert_recon(files, path, workers=settings.workers, progress=sys.stderr.isatty(), name=key)
-        for label in LABELLED_REWARDS:
-            _cli(["label", "hsv", str(path), "--preset", label, "--name", label, *workers])
-        for name in LABELLED_REWARDS:
-            _cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
+        label_and_reward(path, settings)
     _stage("labels and rewards done", started)
 
     run_dir = out / "run"
-    if _run_status(run_dir) != "complete":
+    status = _run_status(run_dir)
+    if status != "complete":
         _stage("train IQL (cpu preset): distance head + grass + sunny", started)
-        steps = [] if settings.train_steps is None else ["--steps", str(settings.train_steps)]
-        resume = ["--resume"] if _run_status(run_dir) == "training" else ["--overwrite"]
-        _cli(
-            [
-                "train",
-                str(out / "train"),
-                "--reward",
-                "grass",
-                "--reward",
-                "sunny",
-                "-o",
-                str(run_dir),
-                "--preset",
-                "cpu",
-                *resume,
-                *steps,
-            ]
-        )
+        train_run(out / "train", run_dir, settings, resume=status == "training")
     graph_dir = out / "graph"
     if not (graph_dir / "graph.json").is_file():
         _stage("build the graphs over the held-out traversals", started)
-        _cli(["graph", "build", str(out / "target"), "--run", str(run_dir), "-o", str(graph_dir), "--overwrite"])
+        build_graphs(out / "target", run_dir, graph_dir)
 
     _stage("plan the same pairs under each reward and score them on the true terrain", started)
     rows = plan_routes(graph_dir, _heldout_world(synth_dir), settings)
@@ -187,28 +159,73 @@ def run_pipeline(out: Path, settings: DemoSettings) -> dict[str, Any]:
     return table
 
 
-def _run_status(run_dir: Path) -> str | None:
+def synthesize(synth_dir: Path, settings: DemoSettings) -> None:
+    """``revind synth SYNTH_DIR --preset P --seed S``."""
+    from datatools.synth.build import run_synth
+    from datatools.synth.presets import preset_config
+
+    config = preset_config(settings.synth_preset, seed=settings.seed)
+    run_synth(synth_dir, config, workers=1 if settings.workers is None else settings.workers)
+
+
+def label_and_reward(dataset_dir: Path, settings: DemoSettings) -> None:
+    """``revind label hsv --preset L --name L`` for grass and sunny, then ``revind reward`` for each spec
+    (each skipped where its set is current)."""
+    from labelers.hsv import preset, run_hsv
+    from labelers.rewards import run_reward
+    from labelers.specs import parse_spec
+
+    progress = sys.stderr.isatty()
+    for label in LABELLED_REWARDS:
+        run_hsv(Dataset(dataset_dir), label, preset(label), workers=settings.workers, progress=progress)
+    for name in LABELLED_REWARDS:
+        spec = parse_spec(PAPER_REWARDS[name].expression)
+        run_reward(Dataset(dataset_dir), name, spec, workers=settings.workers or 1, progress=progress)
+
+
+def train_run(dataset_dir: Path, run_dir: Path, settings: DemoSettings, *, resume: bool) -> None:
+    """``revind train DATASET --reward grass --reward sunny -o RUN_DIR --preset cpu`` (``--resume`` a run
+    still training, else ``--overwrite``)."""
+    from planner.iql.config import IQLConfig, preset
     from planner.iql.run import read_run_meta
+    from planner.iql.train import train
+
+    config = IQLConfig.from_json(read_run_meta(run_dir)["config"]) if resume else preset("cpu")
+    if settings.train_steps is not None:
+        config = config.replace(steps=settings.train_steps)
+    progress = sys.stderr.isatty()
+    train(dataset_dir, ["grass", "sunny"], run_dir, config, resume=resume, overwrite=not resume, progress=progress)
+
+
+def build_graphs(dataset_dir: Path, run_dir: Path, graph_dir: Path) -> None:
+    """``revind graph build DATASET --run RUN_DIR -o GRAPH_DIR --overwrite``, every reward of the run."""
+    from planner.graph.provenance import open_run
+    from planner.graph.storage import build_graph_dir
+
+    dataset = Dataset(dataset_dir)
+    build_graph_dir(dataset, open_run(run_dir), run_dir, graph_dir, overwrite=True, progress=sys.stderr.isatty())
+
+
+def _run_status(run_dir: Path) -> str | None:
+    from planner.iql.run import RunDir
 
     if not run_dir.is_dir():
         return None
     try:
-        return read_run_meta(run_dir).get("status")
+        return RunDir(run_dir).status()
     except Exception:  # noqa: BLE001 - an unreadable run is redone
         return None
 
 
 def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     from datatools.synth.world import World
-    from planner.graph.search import Planner, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.provenance import graph_node_truth
+    from planner.graph.search import Planner
     from planner.navigation.episodes import connected_pairs, planned_route_truth
-    from planner.viz.provenance import graph_synth_source, true_node_positions
 
-    graph = load_graph(graph_dir)
-    planner = Planner(graph, load_model_for(graph))
-    synth = graph_synth_source(graph)
-    node_xy = true_node_positions(graph, synth) if synth is not None else None
+    planner = Planner.from_graph_dir(graph_dir)
+    graph = planner.graph
+    node_xy = graph_node_truth(graph)
     world = World.load(world_file)
     rng = np.random.default_rng(settings.seed)
     rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
@@ -219,17 +236,16 @@ def plan_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> li
 def drive_routes(graph_dir: Path, world_file: Path, settings: DemoSettings) -> list[dict[str, Any]]:
     """Closed-loop episodes (``revind navigate``'s) on a few connected pairs, the same under every reward."""
     from datatools.synth.world import World
-    from planner.graph.search import Planner, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.search import Planner
     from planner.navigation.cli import run_episodes
     from planner.navigation.episodes import connected_pairs
 
-    graph = load_graph(graph_dir)
-    model = load_model_for(graph)
+    planner = Planner.from_graph_dir(graph_dir)
+    graph, model = planner.graph, planner.model
     rewards = [DISTANCE] + [r for r in graph.rewards if r != DISTANCE]
     rng = np.random.default_rng(settings.seed + 1)
     pairs = connected_pairs(graph, rewards, settings.closed_loop_pairs, rng, settings.closed_loop_bins)
-    return run_episodes(Planner(graph, model), model, World.load(world_file), pairs, rewards, seed=settings.seed)
+    return run_episodes(planner, model, World.load(world_file), pairs, rewards, seed=settings.seed)
 
 
 def closed_loop_table(episodes: list[dict[str, Any]]) -> dict[str, Any]:

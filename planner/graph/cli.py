@@ -10,7 +10,7 @@ from typing import Any
 
 from datatools.commandline import CommandGroup, add_config_flags, command_group, config_from_args, lat_lon, name_value
 from datatools.threads import keeps_torch_threads
-from planner.graph.errors import GraphError, QueryError
+from planner.graph.errors import QueryError
 
 
 def register(commands: CommandGroup) -> None:
@@ -39,8 +39,7 @@ def _configure_graph(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure_build(build: argparse.ArgumentParser) -> None:
-    from planner.graph.build import GraphConfig
-    from planner.graph.model import EDGE_COST_MODES
+    from planner.graph.config import EDGE_COST_MODES, GraphConfig
 
     build.add_argument("dataset", metavar="DATASET", help="traversals of the target environment")
     build.add_argument("--run", required=True, metavar="RUN_DIR", help="trained run (revind train)")
@@ -69,7 +68,7 @@ def _configure_build(build: argparse.ArgumentParser) -> None:
 
 
 def _configure_plan(plan: argparse.ArgumentParser) -> None:
-    from planner.graph.search import SearchConfig
+    from planner.graph.config import SearchConfig
 
     plan.add_argument("graph", metavar="GRAPH_DIR")
     plan.add_argument("--start", required=True, type=lat_lon, metavar="LAT,LON")
@@ -89,7 +88,7 @@ def _configure_navigate(nav: argparse.ArgumentParser) -> None:
 
 
 def _configure_serve(serve: argparse.ArgumentParser) -> None:
-    from planner.graph.service import ServiceConfig
+    from planner.graph.config import ServiceConfig
 
     serve.add_argument("graphs", nargs="+", metavar="GRAPH_DIR")
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
@@ -102,8 +101,8 @@ def _configure_serve(serve: argparse.ArgumentParser) -> None:
 @keeps_torch_threads
 def _graph_build(args: argparse.Namespace) -> int:
     from datatools.dataset import Dataset
-    from planner.graph.build import GraphConfig, build_from_dataset
-    from planner.graph.storage import write_graph
+    from planner.graph.config import GraphConfig
+    from planner.graph.storage import build_graph_dir
 
     output = Path(args.output)
     if output.exists() and not args.overwrite:
@@ -117,14 +116,16 @@ def _graph_build(args: argparse.Namespace) -> int:
     dataset = Dataset(args.dataset)
     model = load_run_dir(args.run)
     progress = sys.stderr.isatty() and not args.json
-    result = build_from_dataset(dataset, model, args.reward, config, dict(args.k_min), progress=progress)
-    write_graph(
-        result,
+    result = build_graph_dir(
+        dataset,
+        model,
+        args.run,
         output,
-        origin=dataset.origin,
-        run_info=run_info(model, args.run),
-        dataset_info={"path": str(Path(args.dataset).resolve()), "fingerprint": dataset.fingerprint},
+        config,
+        rewards=args.reward,
+        k_min=dict(args.k_min),
         overwrite=args.overwrite,
+        progress=progress,
     )
     summary = {"output": str(output), **result.stats}
     if args.json:
@@ -146,45 +147,32 @@ def _graph_build(args: argparse.Namespace) -> int:
 
 
 def load_run_dir(path: str | Path) -> Any:
-    try:
-        from planner.iql.run import load_run
-    except ImportError as err:
-        raise GraphError("the IQL package cannot load runs here", path=path, field="run") from err
-    return load_run(path)
+    from planner.graph.provenance import open_run
 
-
-def run_info(model: Any, path: str | Path) -> dict[str, Any]:
-    return {
-        "path": str(Path(path).resolve()),
-        "fingerprint": model.fingerprint,
-        "dataset_fingerprint": model.dataset_fingerprint,
-        "reward_names": list(model.reward_names),
-        "gamma": float(model.gamma),
-        "max_training_rho": float(model.max_training_rho),
-    }
+    return open_run(path)
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from planner.graph.search import Planner, SearchConfig, load_model_for
-    from planner.graph.storage import load_graph
+    from planner.graph.config import SearchConfig
+    from planner.graph.provenance import load_model_for
+    from planner.graph.search import Planner
 
-    graph = load_graph(args.graph)
+    planner = Planner.from_graph_dir(args.graph, load_run=False, config=config_from_args(SearchConfig, args))
     image = None
-    model = None
     if args.image is not None:
         path = Path(args.image)
         if not path.is_file():
             raise QueryError("no such file", path=path, field="--image")
         image = path.read_bytes()
-        model = load_model_for(graph)
-    planner = Planner(graph, model, config_from_args(SearchConfig, args))
+        planner.model = load_model_for(planner.graph)
     plan = planner.plan(args.start, args.goal, reward=args.reward, heading=args.heading, image=image)
     print(json.dumps(plan.to_json(), indent=2) if args.json else plan.describe())
     return 0
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from planner.graph.service import ServiceConfig, run_server
+    from planner.graph.config import ServiceConfig
+    from planner.graph.service import run_server
 
     config = config_from_args(ServiceConfig, args, load_runs=not args.no_run)
     run_server(args.graphs, host=args.host, port=args.port, config=config)

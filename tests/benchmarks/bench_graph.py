@@ -43,7 +43,8 @@ sys.path.insert(0, str(ROOT))
 
 from datatools.geo import en_to_latlon  # noqa: E402
 from planner.geometry import value_from_steps  # noqa: E402
-from planner.graph.build import GraphConfig, NodeSet, build_graph, evaluate_pairs  # noqa: E402
+from planner.graph.build import NodeSet, build_graph, evaluate_pairs  # noqa: E402
+from planner.graph.config import GraphConfig  # noqa: E402
 
 ORIGIN = (37.8715, -122.2590)
 REWARDS = ["grass", "sunny"]
@@ -208,14 +209,14 @@ def synthetic_frames(n: int, seed: int = 0) -> np.ndarray:
 
 
 def bench_build(model, n: int, out_dir: Path) -> tuple[float, float, dict]:
-    from planner.graph.storage import write_graph
+    from planner.graph.storage import RunLink, write_graph
 
     nodes = synthetic_nodes(n, seed=n)
     t0 = time.perf_counter()
     features = model.encode(synthetic_frames(n, seed=n))
     result = build_graph(nodes, features, model, REWARDS, K_MIN, GraphConfig(), None, progress=False)
     ours = time.perf_counter() - t0
-    write_graph(result, out_dir, origin=ORIGIN, run_info={"fingerprint": model.fingerprint}, dataset_info={})
+    write_graph(result, out_dir, origin=ORIGIN, run=RunLink(fingerprint=model.fingerprint))
 
     # Baseline: the same work one pair per call (features still computed once per node): the distance head
     # on every candidate pair, the value heads on the pairs that become edges.
@@ -294,8 +295,9 @@ def bench_queries(graph_dir: Path, queries: int, nx_queries: int) -> dict[str, t
 def serve_child(graph_dir: str, port: int) -> None:
     import uvicorn
 
+    from planner.graph.config import ServiceConfig
     from planner.graph.search import Planner
-    from planner.graph.service import ServiceConfig, create_app
+    from planner.graph.service import create_app
     from planner.graph.storage import load_graph
 
     torch.set_num_threads(1)

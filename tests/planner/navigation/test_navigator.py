@@ -9,11 +9,14 @@ import numpy as np
 import pytest
 
 from datatools.geo import en_to_latlon, latlon_to_en
-from planner.graph.build import GraphConfig, build_from_dataset
+from planner.graph.build import build_from_dataset
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
 from planner.navigation.episodes import sample_pairs, summarize
-from planner.navigation.navigator import Localizer, NavConfig, Navigator, Observation, WaypointTracker
+from planner.navigation.localization import Localizer
+from planner.navigation.navigator import NavConfig, Navigator, Observation
+from planner.navigation.tracker import WaypointTracker
 from tests.planner.graph.conftest import GREEN_RGB, GREY_RGB, ORIGIN, ClosedFormRun
 
 
@@ -80,7 +83,7 @@ def planner(tmp_path_factory) -> Planner:
     ds = write_dataset(root / "ds", two_route_tables())
     run = ClosedFormRun()
     result = build_from_dataset(ds, run, None, GraphConfig())
-    write_graph(result, root / "g", origin=ds.origin, run_info={}, dataset_info={})
+    write_graph(result, root / "g", origin=ds.origin)
     return Planner(load_graph(root / "g"), run)
 
 

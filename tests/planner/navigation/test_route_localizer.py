@@ -14,10 +14,12 @@ import pyarrow as pa
 import pytest
 
 from datatools.geo import en_to_latlon
-from planner.graph.build import GraphConfig, build_from_dataset, select_nodes
+from planner.graph.build import build_from_dataset, select_nodes
+from planner.graph.config import GraphConfig
 from planner.graph.search import Planner
 from planner.graph.storage import load_graph, write_graph
-from planner.navigation.navigator import NavConfig, Navigator, RouteLocalizer, choose_subgoal
+from planner.navigation.localization import RouteLocalizer, choose_subgoal
+from planner.navigation.navigator import NavConfig, Navigator
 from tests.planner.graph.conftest import ORIGIN, ClosedFormRun, polyline, trajectory_table, two_route_tables
 from tests.planner.navigation.test_navigator import FlatWorld
 
@@ -98,9 +100,7 @@ def walled_planner(tmp_path_factory) -> Planner:
     root: Path = tmp_path_factory.mktemp("walled")
     ds = write_dataset(root / "ds", two_route_tables())
     run = ClosedFormRun()
-    write_graph(
-        build_from_dataset(ds, run, None, GraphConfig()), root / "g", origin=ds.origin, run_info={}, dataset_info={}
-    )
+    write_graph(build_from_dataset(ds, run, None, GraphConfig()), root / "g", origin=ds.origin)
     return Planner(load_graph(root / "g"), run)
 
 
