@@ -61,7 +61,7 @@ def piece_datasource(dataset: Dataset, pieces: list[Piece], columns: list[str], 
     ray = import_ray()
     from ray.data.block import BlockMetadata
 
-    class PieceDatasource(ray.data.Datasource):  # type: ignore[misc, name-defined]
+    class PieceDatasource(ray.data.Datasource):  # type: ignore[name-defined]
         def estimate_inmemory_data_size(self) -> int:
             return sum(hi - lo for _, lo, hi in pieces) * row_bytes
 
