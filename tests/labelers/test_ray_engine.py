@@ -38,9 +38,16 @@ def local_ray() -> Any:
 
 @pytest.fixture(scope="module")
 def sharded(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    # 5 shards of 512 rows and one of 208: batches of 256 cross no shard edge, but Ray may split blocks anywhere.
+    # 5 shards of 512 rows and one of 260: batches of 256 cross no shard edge, but Ray may split blocks anywhere.
     ds, _ = grass_pattern_dataset(tmp_path_factory.mktemp("ray") / "ds", num_traj=6, steps=470, max_shard_rows=512)
     assert ds.num_shards == 6
+    return ds
+
+
+@pytest.fixture(scope="module")
+def one_shard(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    ds, _ = grass_pattern_dataset(tmp_path_factory.mktemp("ray1") / "ds", num_traj=2, steps=330)
+    assert ds.num_shards == 1 and ds.num_frames == 660
     return ds
 
 
@@ -72,6 +79,23 @@ def test_hsv_on_ray_equals_the_local_engine_and_resumes_its_staging(sharded: Dat
     )
     assert res.resumed == [0, 3] and res.computed == [1, 2, 4, 5]
     assert sharded.read_column_set("labels", "resumed").equals(want_table)
+
+
+def test_a_shard_is_read_in_row_group_pieces_that_cover_it_once(one_shard: Dataset, sharded: Dataset) -> None:
+    from labelers.ray_engine import shard_pieces
+
+    assert shard_pieces(one_shard, [0]) == [(0, 0, 512), (0, 512, 660)]
+    assert shard_pieces(one_shard, [0], piece_rows=1024) == [(0, 0, 660)]
+    assert shard_pieces(sharded, [1, 5]) == [(1, 0, 512), (5, 0, 260)]
+    with pytest.raises(ValueError, match="multiple of the row group"):
+        shard_pieces(one_shard, [0], piece_rows=300)
+
+
+def test_hsv_on_ray_of_a_shard_of_several_pieces_equals_the_local_engine(one_shard: Dataset) -> None:
+    config = hsv.preset("grass")
+    hsv.run_hsv(one_shard, "local", config, workers=2, progress=False)
+    hsv.run_hsv(one_shard, "ray", config, progress=False, engine=RAY)
+    assert one_shard.read_column_set("labels", "ray").equals(one_shard.read_column_set("labels", "local"))
 
 
 def test_classifier_in_a_ray_actor_pool_equals_the_local_engine(sharded: Dataset) -> None:
