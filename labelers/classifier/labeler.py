@@ -135,6 +135,35 @@ def run_classifier(
         **training,
     }
     extra_files = {MODEL_FILE: weights, TRAINING_FRAMES_FILE: (writer.staging / TRAINING_FRAMES_FILE).read_bytes()}
+    return label_with_weights(
+        dataset,
+        name,
+        params,
+        meta,
+        extra_files,
+        workers=workers,
+        force=force,
+        progress=progress,
+        batch_job=BATCH_JOB,
+        engine=engine,
+    )
+
+
+def label_with_weights(
+    dataset: Dataset,
+    name: str,
+    params: dict[str, Any],
+    meta: dict[str, Any],
+    extra_files: dict[str, bytes],
+    *,
+    workers: int | None,
+    force: bool,
+    progress: bool,
+    batch_job: BatchJob | None = None,
+    engine: EngineConfig = LOCAL,
+) -> RunResult:
+    """Score every frame with the weights staged as ``classifier.pt`` and commit the set with ``extra_files``
+    (spawned workers: torch's thread pools do not survive a fork)."""
     return run_column_set(
         dataset,
         "labels",
@@ -147,8 +176,8 @@ def run_classifier(
         progress=progress,
         desc=f"label {name}",
         start_method="spawn",
-        restart=False,  # the staging folder holds the model just trained
-        batch_job=BATCH_JOB,
+        restart=False,  # the staging folder holds the weights to score with
+        batch_job=batch_job,
         engine=engine,
         extra_files=extra_files,
     )

@@ -11,7 +11,13 @@ from typing import Any
 
 from datatools.atomic import atomic_write_bytes
 from datatools.dataset import Dataset
-from labelers.classifier.labeler import MODEL_FILE, TRAINING_FRAMES_FILE, VERSION, classifier_shard
+from labelers.classifier.labeler import (
+    MODEL_FILE,
+    TRAINING_FRAMES_FILE,
+    VERSION,
+    classifier_shard,
+    label_with_weights,
+)
 from labelers.classifier.network import MODEL_DESCRIPTION, load_state
 from labelers.engine import RunResult, run_column_set
 from labelers.errors import LabelSetError
@@ -129,18 +135,4 @@ def run_classifier_from(
             "heldout": src.get("heldout"),
         },
     }
-    return run_column_set(
-        dataset,
-        "labels",
-        name,
-        classifier_shard,
-        params,
-        meta=meta,
-        workers=workers,
-        force=force,
-        progress=progress,
-        desc=f"label {name}",
-        start_method="spawn",
-        restart=False,
-        extra_files=extra_files,
-    )
+    return label_with_weights(dataset, name, params, meta, extra_files, workers=workers, force=force, progress=progress)
