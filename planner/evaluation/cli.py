@@ -55,6 +55,13 @@ def _configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="processes that train the baselines and drive the episodes, one torch thread each (default 2; "
+        "the log is the same for any count)",
+    )
     p.add_argument("--json", action="store_true", help="print the tables as JSON")
     p.set_defaults(func=evaluate_command)
 
@@ -107,6 +114,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         train_dataset=train_dataset,
         progress=sys.stderr.isatty(),
         record=not args.no_record,
+        workers=max(1, args.workers),
     )
     if args.json:
         print(json.dumps({k: v for k, v in rep.items() if k != "markdown"}, indent=2))

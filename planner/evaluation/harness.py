@@ -135,11 +135,12 @@ def ensure_baselines(
     progress: bool,
     log: Callable[[str], None],
     dataset: Path | None = None,
+    workers: int = 1,
 ) -> dict[str, Path]:
     """Train (or resume) every baseline run not given, on ``dataset`` (default: the IQL run's training
-    dataset); returns ``{"bc": dir, "fbc:grass": dir, ...}``."""
+    dataset); returns ``{"bc": dir, "fbc:grass": dir, ...}``. With ``workers`` > 1 the runs train side by side,
+    one process and one torch thread each (each run seeds its own generator, so the weights are the same)."""
     from datatools.dataset import Dataset
-    from planner.baselines.train import train_baseline
     from planner.iql.run import RunDir
 
     dataset = Path(dataset) if dataset is not None else Path(iql_run.meta.dataset.path)
@@ -148,6 +149,7 @@ def ensure_baselines(
         config = config.replace(steps=settings.baseline_steps)
     config = config.replace(threads=1)
     runs: dict[str, Path] = {}
+    jobs: list[tuple[str, str | None, Path, str | None]] = []
     for method, reward in baseline_runs_needed(settings):
         key = method if reward is None else f"{method}:{reward}"
         if key in given:
@@ -170,19 +172,51 @@ def ensure_baselines(
                     field="dataset",
                     hint="train the baselines on the IQL run's own dataset",
                 )
-            log(f"train {key} ({config.steps} steps, the IQL run's preset sizes) -> {run_dir}")
-            train_baseline(
-                dataset,
-                method,
-                [] if reward is None else [reward],
-                run_dir,
-                config,
-                resume=status == "training",
-                overwrite=status is None,
-                progress=progress,
-            )
+            jobs.append((method, reward, run_dir, status))
         runs[key] = run_dir
+    parallel = workers > 1 and len(jobs) > 1
+    for method, reward, run_dir, _ in jobs:
+        key = method if reward is None else f"{method}:{reward}"
+        how = f"in {min(workers, len(jobs))} processes" if parallel else "here"
+        log(f"train {key} ({config.steps} steps, the IQL run's preset sizes, {how}) -> {run_dir}")
+    args = [(str(dataset), m, r, str(d), config, st, progress and not parallel) for m, r, d, st in jobs]
+    if parallel:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=_spawn()) as pool:
+            list(pool.map(_train_one, args))
+    else:
+        for a in args:
+            _train_one(a)
     return runs
+
+
+def _train_one(job: tuple[str, str, str | None, str, Any, str | None, bool]) -> str:
+    """One baseline run trained (or resumed) to completion, in this process with one torch thread."""
+    import torch
+
+    from planner.baselines.train import train_baseline
+
+    dataset, method, reward, run_dir, config, status, progress = job
+    torch.set_num_threads(1)
+    train_baseline(
+        dataset,
+        method,
+        [] if reward is None else [reward],
+        run_dir,
+        config,
+        resume=status == "training",
+        overwrite=status is None,
+        progress=progress,
+    )
+    return run_dir
+
+
+def _spawn() -> Any:
+    """A fresh interpreter per worker: a fork of a process that ran torch may hang in its thread pool."""
+    import multiprocessing
+
+    return multiprocessing.get_context("spawn")
 
 
 # ---------------------------------------------------------------------------------------------- pairs
@@ -386,12 +420,14 @@ def evaluate(
     stop_after: int | None = None,
     record: bool = True,
     log: Callable[[str], None] | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run (or resume) an evaluation into ``out``; returns the report (tables, checks, markdown).
 
     ``iql_run_dir``: the IQL run (None: each graph's own). ``train_dataset``: where the baselines train
     (default: the IQL run's dataset path; it must be the same frames). ``stop_after``: end after that many new
-    episodes, as a kill would (the log keeps them; the next call goes on).
+    episodes, as a kill would (the log keeps them; the next call goes on). ``workers``: processes that train
+    the baselines and drive the episodes (one torch thread each); the log is the same for any count.
     """
     say = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(out)
@@ -401,9 +437,8 @@ def evaluate(
     resumed = check_manifest(out, manifest)
     planners = load_site_planners(sites, settings, iql_run_dir)
     iql = [p.model for p in planners]
-    runs = ensure_baselines(
-        out, settings, iql[0], dict(baseline_runs or {}), progress, say, Path(train_dataset) if train_dataset else None
-    )
+    dataset = Path(train_dataset) if train_dataset else None
+    runs = ensure_baselines(out, settings, iql[0], dict(baseline_runs or {}), progress, say, dataset, workers)
     if not resumed:
         atomic_write_json(
             out / "evaluation.json", {**manifest, "runs": {k: str(Path(v).resolve()) for k, v in runs.items()}}
@@ -415,7 +450,11 @@ def evaluate(
     worlds, site_pair_lists, todo = pending_episodes(out, sites, planners, settings, episodes)
     total = len(episodes) + len(todo)
     render = _render_size(sites[0].world)
-    drive_pending(todo, planners, models, worlds, settings, episodes, render, progress, stop_after)
+    if workers > 1 and len(todo) > 1:
+        context = DriveContext(tuple(sites), settings, None if iql_run_dir is None else Path(iql_run_dir), runs, render)
+        drive_pending_parallel(todo, context, episodes, progress, stop_after, workers)
+    else:
+        drive_pending(todo, planners, models, worlds, settings, episodes, render, progress, stop_after)
     return write_report(out, episodes, settings, total, worlds, site_pair_lists, record)
 
 
@@ -512,6 +551,101 @@ def drive_pending(
             done_now += 1
             bar.update(1)
     finally:
+        bar.close()
+
+
+@dataclass(frozen=True)
+class DriveContext:
+    """What a driving worker loads for itself: the sites, settings, IQL run and baseline runs."""
+
+    sites: tuple[Site, ...]
+    settings: EvalSettings
+    iql_run_dir: Path | None
+    runs: dict[str, Path]
+    render: tuple[int, int]
+
+
+_WORKER: dict[str, Any] = {}
+"""A driving worker's planners, models and worlds, loaded once by :func:`_load_worker`."""
+
+
+def _load_worker(context: DriveContext) -> None:
+    import torch
+
+    from planner.navigation.synth_env import load_world
+
+    torch.set_num_threads(1)
+    planners = load_site_planners(list(context.sites), context.settings, context.iql_run_dir)
+    _WORKER.update(
+        context=context,
+        planners=planners,
+        models=load_models([p.model for p in planners], context.runs),
+        worlds=[load_world(s.world) for s in context.sites],
+    )
+
+
+def _drive_job(job: tuple[int, str, str, dict[str, Any]]) -> dict[str, Any]:
+    i, method, reward, pair = job
+    context: DriveContext = _WORKER["context"]
+    planner = _WORKER["planners"][i]
+    policy = _WORKER["models"].policy(METHODS[method].policy, reward, i)
+    return drive_episode(
+        planner, planner.model, policy, method, reward, _WORKER["worlds"][i], pair, context.settings, i, context.render
+    )
+
+
+def relabelled_episodes(
+    todo: list[tuple[int, str, str, dict[str, Any]]], logged: set[str], rewards: tuple[str, ...]
+) -> list[bool]:
+    """Per pending episode, whether the serial order finds it already driven under another reward (by the
+    log so far, or by an episode earlier in ``todo``), so that it is relabelled instead of driven."""
+    present = set(logged)
+    out = []
+    for site, method, reward, pair in todo:
+        n = int(pair["pair"])
+        out.append(
+            METHODS[method].reward_free
+            and any(o != reward and episode_key(site, method, o, n) in present for o in rewards)
+        )
+        present.add(episode_key(site, method, reward, n))
+    return out
+
+
+def drive_pending_parallel(
+    todo: list[tuple[int, str, str, dict[str, Any]]],
+    context: DriveContext,
+    episodes: EpisodeLog,
+    progress: bool,
+    stop_after: int | None,
+    workers: int,
+) -> None:
+    """:func:`drive_pending` with the episodes driven by ``workers`` processes; records are appended in the
+    serial order (each episode depends only on its pair and seed), so the log is the serial run's."""
+    from tqdm import tqdm
+
+    total = len(episodes) + len(todo)
+    relabel = relabelled_episodes(todo, set(episodes.records), context.settings.rewards)
+    jobs = [job for job, same in zip(todo, relabel, strict=True) if not same]
+    if stop_after is not None:
+        jobs = jobs[:stop_after]
+    bar = tqdm(total=total, initial=len(episodes), desc="episodes", unit="ep", disable=not progress)
+    pool = _spawn().Pool(min(workers, max(1, len(jobs))), initializer=_load_worker, initargs=(context,))
+    try:
+        driven = pool.imap(_drive_job, jobs, chunksize=1)
+        for done_now, (i, method, reward, pair) in enumerate(todo):
+            if stop_after is not None and done_now >= stop_after:
+                break
+            bar.set_postfix_str(f"{method} / {reward} / {pair['bin']}", refresh=False)
+            rec = driven_under_another_reward(episodes, i, method, reward, pair, context.settings.rewards)
+            if rec is None:
+                rec = next(driven)
+                if rec["key"] != episode_key(i, method, reward, int(pair["pair"])):
+                    raise RuntimeError(f"driven out of order: got {rec['key']}")  # relabelled_episodes disagrees
+            episodes.append(rec)
+            bar.update(1)
+    finally:
+        pool.terminate()
+        pool.join()
         bar.close()
 
 

@@ -41,7 +41,7 @@ def label(path: Path) -> None:
     have = set(Dataset(path).rewards())
     for name in ("grass", "sunny"):
         if name not in have:
-            cli(["label", "hsv", str(path), "--preset", name, "--name", name, "--workers", "2"])
+            cli(["label", "hsv", str(path), "--preset", name, "--name", name, "--workers", "1"])
             cli(["reward", str(path), "--name", name, "--spec", PAPER_REWARDS[name].expression])
 
 
@@ -53,13 +53,13 @@ def prepare(out: Path, synth_preset: str, steps: int | None, started: float) -> 
     synth = out / "synth"
     if not (synth / "synth.json").is_file():
         log(f"synth --preset {synth_preset}", started)
-        cli(["synth", str(synth), "--preset", synth_preset, "--workers", "2"])
+        cli(["synth", str(synth), "--preset", synth_preset, "--workers", "1"])
     manifest = json.loads((synth / "synth.json").read_text())
     train = out / "train"
     if not (train / "dataset.json").is_file():
         files = [p for w in manifest["worlds"] if w["split"] == "train" for p in world_files(synth, w, "exploration")]
         log(f"convert {len(files)} training drives", started)
-        convert_recon(files, train, workers=2, progress=False, name="train")
+        convert_recon(files, train, workers=1, progress=False, name="train")
     label(train)
     run = out / "run"
     status = json.loads((run / "run.json").read_text())["status"] if (run / "run.json").is_file() else None
@@ -76,7 +76,7 @@ def prepare(out: Path, synth_preset: str, steps: int | None, started: float) -> 
         target, graph = out / f"target-{w['world_id']}", out / f"graph-{w['world_id']}"
         if not (target / "dataset.json").is_file():
             log(f"convert the traversals of {w['world_id']}", started)
-            convert_recon(world_files(synth, w, "traversal"), target, workers=2, progress=False, name=target.name)
+            convert_recon(world_files(synth, w, "traversal"), target, workers=1, progress=False, name=target.name)
         label(target)
         if not (graph / "graph.json").is_file():
             log(f"graph build {graph.name}", started)
@@ -91,13 +91,24 @@ def main() -> int:
     parser.add_argument("--synth-preset", default="bench")
     parser.add_argument("--steps", type=int, default=None, help="IQL and baseline updates (default: cpu preset's)")
     parser.add_argument("--pairs-per-bin", type=int, default=None, help="default: the bench preset's 10")
+    parser.add_argument("--workers", type=int, default=2, help="evaluation processes (baselines, drives)")
+    parser.add_argument("--prepare-only", action="store_true", help="stop after the graphs (no evaluation)")
     args = parser.parse_args()
     started = time.perf_counter()
     sites = prepare(args.out, args.synth_preset, args.steps, started)
+    if args.prepare_only:
+        log(f"prepared {len(sites)} held-out worlds", started)
+        return 0
     settings = with_overrides(PRESETS["bench"], pairs_per_bin=args.pairs_per_bin, baseline_steps=args.steps)
     log(f"evaluate {len(sites)} held-out worlds", started)
     rep = evaluate(
-        args.out / "eval", sites, args.out / "run", settings, train_dataset=args.out / "train", progress=True
+        args.out / "eval",
+        sites,
+        args.out / "run",
+        settings,
+        train_dataset=args.out / "train",
+        progress=True,
+        workers=args.workers,
     )
     print(rep["markdown"])
     log(f"done: {rep['episodes']} episodes", started)

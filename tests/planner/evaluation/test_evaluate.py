@@ -195,3 +195,16 @@ def test_a_reward_free_method_drives_once_for_every_reward(
         Planner(graph, run), run, load_run(runs["bc"]), "BC", "sunny", world, pair, settings, 0, (160, 120)
     )
     assert stable(driven) == {k: v for k, v in sunny.items() if k not in ("seconds", "same_as")}
+
+
+def test_two_workers_log_what_one_does_and_resume_exactly(demo: Path, site: Site, tmp_path: Path) -> None:
+    settings = replace(SETTINGS, rewards=("grass", "sunny"))
+    serial = evaluate(tmp_path / "serial", [site], demo / "run", settings, log=lambda _: None, record=False)
+    out = tmp_path / "parallel"
+    evaluate(out, [site], demo / "run", settings, log=lambda _: None, record=False, workers=2, stop_after=5)
+    assert [r["key"] for r in records(out)] == [r["key"] for r in records(tmp_path / "serial")][:5]
+    rep = evaluate(out, [site], demo / "run", settings, log=lambda _: None, record=False, workers=2)
+    assert rep["complete"] and rep["episodes"] == serial["episodes"] == 2 * len(METHODS)
+    # the baselines trained side by side and the episodes driven by two processes: the serial records, in order
+    assert [stable(r) for r in records(out)] == [stable(r) for r in records(tmp_path / "serial")]
+    assert sum("same_as" in r for r in records(out)) == 2  # BC and ViNG under sunny: relabelled, not driven
