@@ -23,7 +23,7 @@ import numpy as np
 
 from datatools.synth.errors import SynthInputError
 from datatools.synth.texture import DETAIL_AMPLITUDE, DETAIL_M_PER_TEXEL, DETAIL_TEXELS
-from datatools.synth.world import GRASS, PARKING, PAVEMENT, World
+from datatools.synth.world import CROWN_CODE, GRASS, PARKING, PAVEMENT, SOLID_CODE, World
 
 SKY_ZENITH_BGR = np.array([225.0, 165.0, 105.0], np.float32)
 SKY_HORIZON_BGR = np.array([238.0, 222.0, 205.0], np.float32)
@@ -31,6 +31,20 @@ HAZE_BGR = np.array([205.0, 200.0, 192.0], np.float32)
 BOUNDARY_BGR = np.array([70.0, 95.0, 80.0], np.float32)  # the hedge round the map
 BOUNDARY_HEIGHT_M = 3.0
 AUTO_EXPOSURE_TARGET = 125.0
+
+
+def _mod_texels(a: np.ndarray) -> np.ndarray:
+    """``np.mod(a, DETAIL_TEXELS)`` of a float32 array, bit for bit, twenty times faster.
+
+    With a power-of-two period, ``a / T`` and ``floor(a / T) * T`` are exact, so ``a - floor(a / T) * T`` is
+    the exact remainder rounded once, as ``np.mod`` gives it (its ``fmod`` is exact, its ``+ T`` rounds once).
+    """
+    n = np.floor(a * np.float32(1.0 / DETAIL_TEXELS))
+    n *= np.float32(DETAIL_TEXELS)
+    return np.subtract(a, n, dtype=np.float32)
+
+
+assert DETAIL_TEXELS & (DETAIL_TEXELS - 1) == 0, "_mod_texels needs a power-of-two period"
 
 
 @dataclass(frozen=True)
@@ -206,7 +220,8 @@ class Camera:
         cy = np.float32(y / m) + wdy[:, None] * d32[None, :]
         inside = (cx >= 0) & (cx < n_cols) & (cy >= 0) & (cy < n_rows)
         flat = np.where(inside, cy.astype(np.int32) * n_cols + cx.astype(np.int32), 0)
-        hit = ~inside | world.solid_mask().ravel()[flat]
+        codes = world.obstacle_codes().ravel()[flat]  # one gather for both rasters
+        hit = ~inside | (codes & SOLID_CODE).astype(bool)
         k_s = np.argmax(hit, axis=1)
         cols = np.arange(len(col_dirs))
         has_s = hit[cols, k_s]
@@ -215,7 +230,7 @@ class Camera:
         idx_s = flat[cols, k_s]
         h_s = np.where(in_s, world.solid_height.ravel()[idx_s], BOUNDARY_HEIGHT_M)
         col_s = np.where(in_s[:, None], world.solid_bgr.reshape(-1, 3)[idx_s].astype(np.float32), BOUNDARY_BGR)
-        crown = inside & world.crown_mask().ravel()[flat]
+        crown = inside & (codes & CROWN_CODE).astype(bool)
         crown &= np.arange(len(distances))[None, :] < np.where(has_s, k_s, len(distances))[:, None]
         k_c = np.argmax(crown, axis=1)
         has_c = crown[cols, k_c]
@@ -243,8 +258,8 @@ class Camera:
         map_x[~self.ground_valid] = -10.0
         ground = cv2.remap(tex.bgr, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         scale = 1.0 / DETAIL_M_PER_TEXEL
-        dmx = np.mod(wx * scale, DETAIL_TEXELS).astype(np.float32)
-        dmy = np.mod(wy * scale, DETAIL_TEXELS).astype(np.float32)
+        dmx = _mod_texels(wx * scale)
+        dmy = _mod_texels(wy * scale)
         detail = cv2.remap(tex.detail, dmx, dmy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         k = self._k_const + self._k_detail * detail
         img = ground.astype(np.float32)

@@ -35,6 +35,8 @@ from datatools.synth.errors import SynthInputError, SynthWorldError
 GRASS = 0
 PAVEMENT = 1
 PARKING = 2
+SOLID_CODE = 1  # obstacle_codes: the cell holds a solid obstacle (solid_mask)
+CROWN_CODE = 2  # obstacle_codes: a tree crown is over the cell (crown_mask)
 TERRAIN_NAMES: tuple[str, ...] = ("grass", "pavement", "parking")
 
 EARTH_RADIUS_M = 6_378_137.0
@@ -278,6 +280,15 @@ class World:
         if "crown_mask" not in self._cache:
             self._cache["crown_mask"] = self.canopy_top > 0
         return self._cache["crown_mask"]
+
+    def obstacle_codes(self) -> np.ndarray:
+        """Per cell, ``SOLID_CODE`` where :meth:`solid_mask` and ``CROWN_CODE`` where :meth:`crown_mask` (or'ed;
+        uint8, cached): the camera's rays read both rasters with one lookup."""
+        if "obstacle_codes" not in self._cache:
+            codes = self.solid_mask().astype(np.uint8) * SOLID_CODE
+            codes |= self.crown_mask().astype(np.uint8) * CROWN_CODE
+            self._cache["obstacle_codes"] = codes
+        return self._cache["obstacle_codes"]
 
     def obstacle_distance(self) -> np.ndarray:
         """Metres from each cell centre to the nearest obstacle cell centre (cached)."""

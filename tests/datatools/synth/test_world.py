@@ -134,6 +134,26 @@ def test_camera_geometry_and_jpeg(world: World) -> None:
     assert 0.5 < near < 1.2 and 2.0 < far < 4.0  # "a few metres ahead"
 
 
+def test_detail_wrap_and_obstacle_lookup_are_the_plain_ones(world: World) -> None:
+    """The renderer's fast remainder and one-lookup obstacle raster give exactly what np.mod and the masks do
+    (images stay bit for bit what the recordings were rendered with)."""
+    from datatools.synth.camera import _mod_texels
+    from datatools.synth.texture import DETAIL_TEXELS
+    from datatools.synth.world import CROWN_CODE, SOLID_CODE
+
+    rng = np.random.default_rng(3)
+    a = np.r_[rng.uniform(-3e4, 3e4, 50_000), rng.normal(0, 1e-6, 1000), -1e-30, -0.0, 0.0, -512.0, 511.99997]
+    a = a.astype(np.float32)
+    fast, plain = _mod_texels(a), np.mod(a, DETAIL_TEXELS)
+    assert (
+        fast.dtype == np.float32 and np.array_equal(fast, plain) and np.array_equal(np.signbit(fast), np.signbit(plain))
+    )
+    codes = world.obstacle_codes()
+    assert np.array_equal((codes & SOLID_CODE) > 0, world.solid_mask())
+    assert np.array_equal((codes & CROWN_CODE) > 0, world.crown_mask())
+    assert world.solid_mask().any() and world.crown_mask().any()
+
+
 def test_gps_round_trip(world: World) -> None:
     xy = np.array([[0.0, 0.0], [123.4, 56.7]])
     ll = world.world_to_latlon(xy)
