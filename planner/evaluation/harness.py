@@ -438,7 +438,9 @@ def evaluate(
     planners = load_site_planners(sites, settings, iql_run_dir)
     iql = [p.model for p in planners]
     dataset = Path(train_dataset) if train_dataset else None
+    started = time.perf_counter()
     runs = ensure_baselines(out, settings, iql[0], dict(baseline_runs or {}), progress, say, dataset, workers)
+    say(f"baselines ready ({elapsed(started)})")
     if not resumed:
         atomic_write_json(
             out / "evaluation.json", {**manifest, "runs": {k: str(Path(v).resolve()) for k, v in runs.items()}}
@@ -450,11 +452,13 @@ def evaluate(
     worlds, site_pair_lists, todo = pending_episodes(out, sites, planners, settings, episodes)
     total = len(episodes) + len(todo)
     render = _render_size(sites[0].world)
+    started = time.perf_counter()
     if workers > 1 and len(todo) > 1:
         context = DriveContext(tuple(sites), settings, None if iql_run_dir is None else Path(iql_run_dir), runs, render)
         drive_pending_parallel(todo, context, episodes, progress, stop_after, workers)
     else:
         drive_pending(todo, planners, models, worlds, settings, episodes, render, progress, stop_after)
+    say(f"{len(episodes)} of {total} episodes logged, {len(todo)} were pending ({elapsed(started)})")
     return write_report(out, episodes, settings, total, worlds, site_pair_lists, record)
 
 
