@@ -138,8 +138,9 @@ def ensure_baselines(
     workers: int = 1,
 ) -> dict[str, Path]:
     """Train (or resume) every baseline run not given, on ``dataset`` (default: the IQL run's training
-    dataset); returns ``{"bc": dir, "fbc:grass": dir, ...}``. With ``workers`` > 1 the runs train side by side,
-    one process and one torch thread each (each run seeds its own generator, so the weights are the same)."""
+    dataset); returns ``{"bc": dir, "fbc:grass": dir, ...}``. With ``workers`` > 1 the runs train all at once,
+    one process and one torch thread each (equal runs end sooner together than in rounds of ``workers``; each
+    seeds its own generator, so the weights are the serial ones)."""
     from datatools.dataset import Dataset
     from planner.iql.run import RunDir
 
@@ -177,13 +178,13 @@ def ensure_baselines(
     parallel = workers > 1 and len(jobs) > 1
     for method, reward, run_dir, _ in jobs:
         key = method if reward is None else f"{method}:{reward}"
-        how = f"in {min(workers, len(jobs))} processes" if parallel else "here"
+        how = f"one of {len(jobs)} processes at once" if parallel else "here"
         log(f"train {key} ({config.steps} steps, the IQL run's preset sizes, {how}) -> {run_dir}")
     args = [(str(dataset), m, r, str(d), config, st, progress and not parallel) for m, r, d, st in jobs]
     if parallel:
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=_spawn()) as pool:
+        with ProcessPoolExecutor(len(jobs), mp_context=_spawn()) as pool:
             list(pool.map(_train_one, args))
     else:
         for a in args:
