@@ -3,12 +3,16 @@
 Each node is one ``ray start --block`` in a session of its own; :meth:`LocalRayCluster.stop` kills every
 process of those sessions (and any whose command line names this cluster's temporary folder), by id,
 so that other people's Ray processes on the machine are never touched. The head's port is picked free.
+
+Ray starts clusters with token authentication: the cluster makes its own token, gives it to every node and
+sets it in this process (the driver) while the cluster runs, so no token on the machine is needed or used.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -20,6 +24,7 @@ from pathlib import Path
 import psutil
 
 RAY_BIN = str(Path(sys.executable).with_name("ray"))
+TOKEN_ENV = "RAY_AUTH_TOKEN"
 
 
 def free_port() -> int:
@@ -47,6 +52,8 @@ class LocalRayCluster:
         self.port = free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.procs: list[subprocess.Popen] = []
+        self.token = secrets.token_hex(32)
+        self._driver_token: str | None = None
 
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)
@@ -54,6 +61,7 @@ class LocalRayCluster:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         env["RAY_USAGE_STATS_ENABLED"] = "0"
         env.setdefault("OMP_NUM_THREADS", "1")
+        env[TOKEN_ENV] = self.token
         return env
 
     def _start_node(self, args: list[str], index: int) -> None:
@@ -80,6 +88,8 @@ class LocalRayCluster:
             f"--temp-dir={self.temp_dir}",
             "--include-dashboard=false",
         ]
+        self._driver_token = os.environ.get(TOKEN_ENV)
+        os.environ[TOKEN_ENV] = self.token
         self._start_node(head, 0)
         self._wait(lambda: self._port_open(), timeout_s, "the head node")
         for i in range(len(self.worker_cpus)):
@@ -134,6 +144,11 @@ class LocalRayCluster:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=5)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+        if os.environ.get(TOKEN_ENV) == self.token:
+            if self._driver_token is None:
+                os.environ.pop(TOKEN_ENV, None)
+            else:
+                os.environ[TOKEN_ENV] = self._driver_token
 
     def __enter__(self) -> LocalRayCluster:
         return self.start()
