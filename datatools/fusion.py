@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from datatools.geo import wrap_angle
 
@@ -165,8 +165,8 @@ class _System:
         self.res: list[NDArray] = []
         self.count = 0
 
-    def add(self, residual: NDArray, terms: list[tuple[NDArray, NDArray]]) -> None:
-        """``residual`` (k,), and per term the variable index (k,) and the partial derivative (k,)."""
+    def add(self, residual: NDArray, terms: list[tuple[ArrayLike, ArrayLike]]) -> None:
+        """``residual`` (k,), and per term the variable index and the partial derivative, (k,) or scalars."""
         k = len(residual)
         r = np.arange(self.count, self.count + k)
         for col, val in terms:
@@ -275,9 +275,9 @@ def _solve(
         )
         sys.add(np.array([cbias / config.compass_bias_sigma]), [(np.array([i_cb]), 1.0 / config.compass_bias_sigma)])
         if use_compass and len(ic):
-            w = 1.0 / config.compass_sigma
-            r = wrap_angle(yaw[ic] + theta[ic] + cbias - compass[ic]) * w  # type: ignore[index]
-            sys.add(r, [(ith[ic], w), (i_cb, w)])
+            w_compass = 1.0 / config.compass_sigma
+            r = wrap_angle(yaw[ic] + theta[ic] + cbias - compass[ic]) * w_compass  # type: ignore[index]
+            sys.add(r, [(ith[ic], w_compass), (i_cb, w_compass)])
         delta = sys.solve(num_vars, 1e-9)
         d = delta[: 5 * n].reshape(n, 5)
         theta = theta + d[:, 0]
@@ -327,7 +327,7 @@ def fuse_trajectory(
     n = len(t)
     t = np.asarray(t, np.float64)
     gps = np.stack([east, north], axis=1).astype(np.float64)
-    valid = np.isfinite(gps).all(axis=1)
+    valid: NDArray[np.bool_] = np.asarray(np.isfinite(gps).all(axis=1))
     odo_ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
     summary = _initial_summary(n, gps, valid)
     if not odo_ok.any():

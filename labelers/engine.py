@@ -121,7 +121,7 @@ def run_column_set(
     )
     path = str(dataset.path)
     try:
-        if engine.is_ray and todo:
+        if engine.is_ray and todo and batch_job is not None:
             from labelers.ray_engine import run_on_ray
 
             run_on_ray(dataset, writer, batch_job, params, todo, bar, engine)
