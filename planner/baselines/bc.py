@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -61,6 +61,10 @@ class PolicyModel(nn.Module):
         self.feature_dim = feature_dim
         self.action_dim = action_dim
 
+    def head(self, name: str) -> PolicyHead:
+        """The named head, typed (``heads[name]`` is a plain ``nn.Module`` to a type checker)."""
+        return cast(PolicyHead, self.heads[name])
+
 
 def build_policy_model(config: IQLConfig, head_names: Sequence[str], obs_dim: int | None = None) -> PolicyModel:
     """The baseline model of ``config``: the IQL encoder and actor, sized by the same preset."""
@@ -76,7 +80,7 @@ class BCLearner:
             raise ValueError("a baseline run trains exactly one actor")
         self.model = model
         self.config = config
-        self.head = model.heads[model.head_names[0]]
+        self.head = model.head(model.head_names[0])
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, fused=True)
 
     def update(self, batch: Any, *, features_given: bool = False) -> dict[str, float]:

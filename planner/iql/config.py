@@ -135,7 +135,7 @@ class IQLConfig:
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> IQLConfig:
         known = {f.name: f for f in dataclasses.fields(cls)}
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         for k, v in data.items():
             if k in known:
                 kwargs[k] = tuple(v) if isinstance(v, list) else v

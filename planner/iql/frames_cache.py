@@ -35,15 +35,15 @@ CACHE_ENV = "REVIND_CACHE"
 def decode_frame(jpeg: bytes, size: tuple[int, int] = DEFAULT_SIZE) -> NDArray[np.uint8]:
     """One JPEG -> RGB uint8 ``(h, w, 3)``: libjpeg reduced decode, INTER_AREA resize, BGR->RGB."""
     bgr = images.decode_resized(jpeg, size, INTERPOLATION, reduced=True)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
 def resize_bgr(image_bgr: NDArray[np.uint8], size: tuple[int, int] = DEFAULT_SIZE) -> NDArray[np.uint8]:
     """A decoded BGR image (e.g. from the simulator) -> RGB uint8 ``(h, w, 3)`` at ``size`` (INTER_AREA)."""
     img = image_bgr
     if (img.shape[1], img.shape[0]) != tuple(size):
-        img = cv2.resize(img, tuple(size), interpolation=images.INTERPOLATIONS[INTERPOLATION])
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        img = np.asarray(cv2.resize(img, tuple(size), interpolation=images.INTERPOLATIONS[INTERPOLATION]))
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
 def decode_frames_rgb(

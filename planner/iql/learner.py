@@ -64,7 +64,7 @@ class IQLLearner:
         self.config = config
         self.train_encoder = train_encoder
         self.target = model.target_q()
-        heads = model.heads.values()
+        heads = [model.head(name) for name in model.head_names]
         critic = [p for h in heads for p in h.q.parameters()]
         if train_encoder:
             critic += list(model.encoder.parameters())
@@ -100,7 +100,7 @@ class IQLLearner:
         total = feat.new_zeros(())
         info: dict[str, float] = {}
         for k, name in enumerate(self.model.head_names):
-            head = self.model.heads[name]
+            head = self.model.head(name)
             with torch.no_grad():
                 tq1, tq2 = self.target[name](fixed_in)
                 next_v = head.v(next_state_goal)
@@ -119,7 +119,7 @@ class IQLLearner:
         for opt in self.optimizers.values():
             opt.step()
         for name in self.model.head_names:
-            polyak_update(self.target[name], self.model.heads[name].q, cfg.polyak)
+            polyak_update(self.target[name], self.model.head(name).q, cfg.polyak)
         info["terminal_fraction"] = batch.terminal_fraction
         info["collision_fraction"] = batch.collision_fraction
         return info

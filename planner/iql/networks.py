@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import nn
@@ -128,9 +129,13 @@ class IQLModel(nn.Module):
         self.feature_dim = feature_dim
         self.action_dim = action_dim
 
+    def head(self, name: str) -> Head:
+        """The named head, typed (``heads[name]`` is a plain ``nn.Module`` to a type checker)."""
+        return cast(Head, self.heads[name])
+
     def target_q(self) -> nn.ModuleDict:
         """A frozen copy of every head's twin Q (the Polyak target), on the same (detached) features."""
-        target = nn.ModuleDict({name: copy.deepcopy(head.q) for name, head in self.heads.items()})
+        target = nn.ModuleDict({name: copy.deepcopy(self.head(name).q) for name in self.head_names})
         for p in target.parameters():
             p.requires_grad_(False)
         return target

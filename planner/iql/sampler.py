@@ -220,8 +220,8 @@ def random_crop(images: NDArray[np.uint8], pad: int, rng: np.random.Generator) -
         return np.ascontiguousarray(images)
     b, h, w, _ = images.shape
     padded = np.pad(images, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
-    oy = rng.integers(0, 2 * pad + 1, b)
-    ox = rng.integers(0, 2 * pad + 1, b)
+    oy = rng.integers(0, 2 * pad + 1, size=(b,))
+    ox = rng.integers(0, 2 * pad + 1, size=(b,))
     rows = (oy[:, None] + np.arange(h))[:, :, None]
     cols = (ox[:, None] + np.arange(w))[:, None, :]
     return padded[np.arange(b)[:, None, None], rows, cols]
