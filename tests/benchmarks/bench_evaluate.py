@@ -1,12 +1,14 @@
 """The paper's Tables 1-3 on the synthetic benchmark set, in one run: ``revind evaluate --preset bench``.
 
     python tests/benchmarks/bench_evaluate.py OUT [--synth-preset bench] [--steps N] [--pairs-per-bin N]
+        [--workers 2] [--eval-dir eval] [--prepare-only]
 
 Stages under ``OUT``, each reused when its output exists (a killed run resumes): ``synth/`` (``revind
 synth``), ``train/`` (the training worlds' exploration drives, HSV grass/sunny labels, the demo's rewards),
 ``run/`` (IQL, ``cpu`` preset), per held-out world ``target-<world>/`` (its traversals, labelled) and
-``graph-<world>/``, then ``eval/`` (``revind evaluate`` over every held-out world: the baselines trained
-with the IQL run's preset sizes, ten pairs per bin and reward). Prints the tables beside the paper's, the
+``graph-<world>/`` (``--prepare-only`` stops here), then ``eval/`` (``revind evaluate`` over every held-out
+world: the baselines trained with the IQL run's preset sizes, ten pairs per bin and reward; baseline runs
+already in ``--eval-dir``'s ``runs/`` are reused). Prints the tables beside the paper's, the
 ordering checks and the wall time of each stage.
 """
 
@@ -92,6 +94,7 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=None, help="IQL and baseline updates (default: cpu preset's)")
     parser.add_argument("--pairs-per-bin", type=int, default=None, help="default: the bench preset's 10")
     parser.add_argument("--workers", type=int, default=2, help="evaluation processes (baselines, drives)")
+    parser.add_argument("--eval-dir", default="eval", help="the evaluation's folder under OUT (default eval)")
     parser.add_argument("--prepare-only", action="store_true", help="stop after the graphs (no evaluation)")
     args = parser.parse_args()
     started = time.perf_counter()
@@ -102,7 +105,7 @@ def main() -> int:
     settings = with_overrides(PRESETS["bench"], pairs_per_bin=args.pairs_per_bin, baseline_steps=args.steps)
     log(f"evaluate {len(sites)} held-out worlds", started)
     rep = evaluate(
-        args.out / "eval",
+        args.out / args.eval_dir,
         sites,
         args.out / "run",
         settings,
