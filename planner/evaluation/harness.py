@@ -634,23 +634,27 @@ def drive_pending_parallel(
     if stop_after is not None:
         jobs = jobs[:stop_after]
     bar = tqdm(total=total, initial=len(episodes), desc="episodes", unit="ep", disable=not progress)
-    pool = _spawn().Pool(min(workers, max(1, len(jobs))), initializer=_load_worker, initargs=(context,))
+    from concurrent.futures import ProcessPoolExecutor
+
+    # An executor, not a multiprocessing.Pool: a worker that fails to load raises here instead of respawning.
+    pool = ProcessPoolExecutor(
+        min(workers, max(1, len(jobs))), mp_context=_spawn(), initializer=_load_worker, initargs=(context,)
+    )
     try:
-        driven = pool.imap(_drive_job, jobs, chunksize=1)
+        driven = iter([pool.submit(_drive_job, job) for job in jobs])
         for done_now, (i, method, reward, pair) in enumerate(todo):
             if stop_after is not None and done_now >= stop_after:
                 break
             bar.set_postfix_str(f"{method} / {reward} / {pair['bin']}", refresh=False)
             rec = driven_under_another_reward(episodes, i, method, reward, pair, context.settings.rewards)
             if rec is None:
-                rec = next(driven)
+                rec = next(driven).result()
                 if rec["key"] != episode_key(i, method, reward, int(pair["pair"])):
                     raise RuntimeError(f"driven out of order: got {rec['key']}")  # relabelled_episodes disagrees
             episodes.append(rec)
             bar.update(1)
     finally:
-        pool.terminate()
-        pool.join()
+        pool.shutdown(wait=True, cancel_futures=True)  # at most the episodes in flight finish, unlogged
         bar.close()
 
 
