@@ -18,6 +18,7 @@ shards (:meth:`~datatools.dataset.DatasetWriter.segment_writer`). The driver the
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from tqdm import tqdm
 from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter
 from datatools.engines import LOCAL, EngineConfig, ray_map, report_progress, run_calls
 from datatools.errors import OutputExistsError, RevindError
+from datatools.memory import without_pandas
 
 ON_ERROR = ("fail", "skip")
 Trajectory = tuple[pa.Table, dict[str, Any], list[bytes]]
@@ -229,16 +231,19 @@ def _walk(folder: Path, layout: SourceLayout) -> Iterator[Path]:
 
 
 def run_task(source: Source[Item], items: Sequence[Item], segment: ShardSequenceWriter, on_error: str) -> TaskResult:
-    """Convert a run of items into one segment of shards (in a worker process, a Ray task, or inline)."""
+    """Convert a run of items into one segment of shards (in a worker process, a Ray task, or inline).
+
+    pandas is not imported meanwhile (:func:`~datatools.memory.without_pandas`)."""
     result = TaskResult(None)
     try:
-        for item in items:
-            written = _convert_item(source, item, segment, on_error, result)
-            report_progress(1)
-            if written is None:  # skipped after writing: its trajectories go with the segment
-                segment.discard()
-                return result
-        result.segment = segment.close()
+        with without_pandas():
+            for item in items:
+                written = _convert_item(source, item, segment, on_error, result)
+                report_progress(1)
+                if written is None:  # skipped after writing: its trajectories go with the segment
+                    segment.discard()
+                    return result
+            result.segment = segment.close()
         return result
     except BaseException:
         segment.discard()
@@ -286,8 +291,28 @@ def convert(
     """Convert every item of ``source`` into a new dataset at ``output``; atomic (see the module docstring).
 
     ``sources`` and ``converter`` go into the dataset's metadata; ``finish(writer, infos)`` runs before the
-    commit (e.g. to add the items' reports to ``converter``).
+    commit (e.g. to add the items' reports to ``converter``). Run locally, it imports no pandas
+    (:func:`~datatools.memory.without_pandas`; Ray may need pandas in this process).
     """
+    with contextlib.nullcontext() if engine.is_ray else without_pandas():
+        return _convert(
+            source, output, name, sources, converter, workers, on_error, overwrite, progress, engine, finish
+        )
+
+
+def _convert(
+    source: Source[Any],
+    output: str | Path,
+    name: str | None,
+    sources: list[str],
+    converter: dict[str, Any],
+    workers: int | None,
+    on_error: str,
+    overwrite: bool,
+    progress: bool,
+    engine: EngineConfig,
+    finish: Callable[[DatasetWriter, list[Any]], None] | None,
+) -> Conversion:
     output = check_output(output, overwrite)
     items = source.items()
     workers = resolve_workers(workers, len(items))

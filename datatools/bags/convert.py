@@ -12,13 +12,17 @@ the heading fusion included (:func:`trajectory_columns`, a few hundred bytes a f
 streams each trajectory's JPEGs to the segment writer in pieces of :data:`PIECE_FRAMES` frames
 (:meth:`~datatools.dataset.ShardSequenceWriter.begin` / ``append`` / ``end``). Peak memory is the
 synchroniser's short window of images, one piece and one row group besides those columns, whatever the
-length of a trajectory; ``--max-segment-frames`` only chooses how long trajectories may be. Measured by
-``python tests/benchmarks/bench_bags.py --one-trajectory``.
+length of a trajectory; ``--max-segment-frames`` only chooses how long trajectories may be. Between the
+passes the memory the first freed goes back to the system (:func:`~datatools.memory.release_unused`), and
+the driver keeps pyarrow from importing pandas. What still grows with a trajectory: its planned columns, the
+heading fit's sparse system during the first pass, and the container reader's own message index (rosbags'
+ROS1 reader indexes every message). Measured by ``python tests/benchmarks/bench_bags.py --one-trajectory``.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -56,6 +60,7 @@ from datatools.conversion import (
 from datatools.dataset import DatasetWriter
 from datatools.engines import LOCAL, EngineConfig
 from datatools.errors import RevindError
+from datatools.memory import release_unused
 from datatools.world_frame import FusionConfig, trajectory_world_frame, world_columns
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
@@ -487,7 +492,8 @@ def convert_one(
     stem = bag_stem(path)
     source_name = "+".join(p.name for p in parts)
     # the first pass ends before the second starts: two open readers would hold two message indexes
-    plans = iter(list(plan_trajectories(parts, options, stem, source_name)))
+    plans = deque(plan_trajectories(parts, options, stem, source_name))
+    release_unused()  # what the first pass freed (its reader's index, the heading fits), before images stream
     with open_recording(parts) as container:
         report.container = container.kind
         topics = container.topics
@@ -503,29 +509,35 @@ def convert_one(
         total = sum(max(0, topics[t].count) for t in choice.topics())
         bar = tqdm(total=total or None, unit="msg", desc=stem, disable=not progress, position=position, leave=False)
         stats = report.sync
-        plan: TrajectoryPlan | None = None
+        stamps_planned: np.ndarray | None = None  # of the trajectory streaming (its plan is dropped once begun)
         done = 0  # frames of the current trajectory streamed
         for piece in _selected(container, choice, options, path, stats, bar.update, False):
             if piece.first:
-                plan = next(plans, None)
-                if plan is None:
+                if not plans:
                     raise _changed(path)
+                plan = plans.popleft()
                 sink.begin(plan.columns, plan.summary, plan.image_bytes)
+                stamps_planned = plan.stamps
+                del plan
                 done = 0
-            assert plan is not None  # a trajectory's first piece comes first
+            assert stamps_planned is not None  # a trajectory's first piece comes first
             k = len(piece.frames)
             stamps = np.array([f.stamp for f in piece.frames], np.int64)
-            if not np.array_equal(stamps, plan.stamps[done : done + k]):
+            if not np.array_equal(stamps, stamps_planned[done : done + k]):
                 raise _changed(path)
             if k:
-                sink.append(_binary([f.jpeg for f in piece.frames]), [f.digest for f in piece.frames])  # type: ignore[misc]
+                jpegs = _binary([f.jpeg for f in piece.frames])  # type: ignore[misc]
+                digests = [f.digest for f in piece.frames]
+                piece.frames.clear()  # the JPEGs live on in the joined buffer only
+                sink.append(jpegs, digests)  # type: ignore[arg-type]
+                del jpegs
             done += k
             report.frames += k
             piece.frames.clear()
             if piece.last:
                 sink.end()
                 report.trajectories += 1
-        if next(plans, None) is not None:
+        if plans:
             raise _changed(path)
         bar.close()
         report.fallback_used = container.fallback_used

@@ -1,0 +1,91 @@
+"""A process's resident memory kept to what its data needs.
+
+- :func:`without_pandas`: pyarrow imports pandas (if installed) on its first array conversion or
+  ``to_numpy``, only to ask whether an input is a pandas object. Nothing in the toolkit uses pandas, and the
+  import is larger than what a streaming conversion holds of its data; while the context is active pandas
+  cannot be imported, so pyarrow treats it as absent. An explicit pandas call afterwards (``to_pandas``,
+  ``from_pandas``) imports it as usual.
+- :func:`release_unused`: memory freed by pyarrow's pool and by ``malloc`` goes back to the system, so a
+  stage that allocated much and freed it (a first pass, a least-squares fit) does not raise the peak of the
+  stages after it.
+
+Measured by ``python tests/benchmarks/bench_bags.py --one-trajectory``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import importlib.abc
+import importlib.machinery
+import sys
+import threading
+from collections.abc import Iterator, Sequence
+from functools import cache
+from types import ModuleType
+
+BLOCKED = "pandas"
+
+
+class _RefusePandas(importlib.abc.MetaPathFinder):
+    """An import finder that refuses pandas and its submodules."""
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None = None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname == BLOCKED or fullname.startswith(BLOCKED + "."):
+            raise ModuleNotFoundError(f"No module named {fullname!r} (not imported while converting)", name=fullname)
+        return None
+
+
+_FINDER = _RefusePandas()
+_LOCK = threading.Lock()
+_depth = 0
+
+
+@contextlib.contextmanager
+def without_pandas() -> Iterator[None]:
+    """While active (re-entrant), ``import pandas`` fails, unless pandas was imported already (then nothing
+    changes)."""
+    global _depth
+    with _LOCK:
+        active = BLOCKED not in sys.modules
+        if active:
+            if _depth == 0:
+                sys.meta_path.insert(0, _FINDER)
+            _depth += 1
+    try:
+        yield
+    finally:
+        if active:
+            with _LOCK:
+                _depth -= 1
+                if _depth == 0:
+                    with contextlib.suppress(ValueError):
+                        sys.meta_path.remove(_FINDER)
+
+
+@cache
+def _malloc_trim() -> ctypes._CFuncPtr | None:  # type: ignore[name-defined]
+    """glibc's ``malloc_trim``, or None (another C library)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes = [ctypes.c_size_t]
+    trim.restype = ctypes.c_int
+    return trim
+
+
+def release_unused() -> None:
+    """Return freed memory to the system: pyarrow's default pool, then the C heap (glibc only)."""
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
