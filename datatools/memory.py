@@ -8,6 +8,9 @@
 - :func:`release_unused`: memory freed by pyarrow's pool and by ``malloc`` goes back to the system, so a
   stage that allocated much and freed it (a first pass, a least-squares fit) does not raise the peak of the
   stages after it.
+- :func:`limit_malloc_arenas`: glibc gives threads their own heaps (up to eight per core); memory freed in
+  one is not reused by another. A long-running server whose thread pool and reload threads allocate and
+  free large objects grows through that; with few arenas the memory freed is reused.
 
 Measured by ``python tests/benchmarks/bench_bags.py --one-trajectory``.
 """
@@ -19,6 +22,7 @@ import ctypes
 import ctypes.util
 import importlib.abc
 import importlib.machinery
+import os
 import sys
 import threading
 from collections.abc import Iterator, Sequence
@@ -67,18 +71,32 @@ def without_pandas() -> Iterator[None]:
 
 
 @cache
-def _malloc_trim() -> ctypes._CFuncPtr | None:  # type: ignore[name-defined]
-    """glibc's ``malloc_trim``, or None (another C library)."""
+def _glibc() -> ctypes.CDLL | None:
+    """The C library when it is glibc (it has ``malloc_trim`` and ``mallopt``), else None."""
     if not sys.platform.startswith("linux"):
         return None
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
+        libc.malloc_trim.argtypes = [ctypes.c_size_t]
+        libc.malloc_trim.restype = ctypes.c_int
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.mallopt.restype = ctypes.c_int
     except (OSError, AttributeError):
         return None
-    trim.argtypes = [ctypes.c_size_t]
-    trim.restype = ctypes.c_int
-    return trim
+    return libc
+
+
+M_ARENA_MAX = -8
+"""glibc's ``mallopt`` parameter for the most arenas (``MALLOC_ARENA_MAX``)."""
+
+
+def limit_malloc_arenas(arenas: int) -> bool:
+    """At most ``arenas`` glibc heaps for the threads created from now on (call it before starting them);
+    an explicit ``MALLOC_ARENA_MAX`` in the environment wins. True when the limit was set."""
+    libc = _glibc()
+    if libc is None or "MALLOC_ARENA_MAX" in os.environ:
+        return False
+    return bool(libc.mallopt(M_ARENA_MAX, max(1, int(arenas))))
 
 
 def release_unused() -> None:
@@ -86,6 +104,6 @@ def release_unused() -> None:
     import pyarrow as pa
 
     pa.default_memory_pool().release_unused()
-    trim = _malloc_trim()
-    if trim is not None:
-        trim(0)
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)

@@ -15,6 +15,7 @@ import base64
 import binascii
 import contextlib
 import functools
+import gc
 import json
 import logging
 import signal
@@ -33,6 +34,7 @@ from starlette.concurrency import run_in_threadpool
 
 from datatools.errors import RevindError
 from datatools.images import is_jpeg
+from datatools.memory import limit_malloc_arenas, release_unused
 from datatools.threads import torch_threads
 from planner.graph.config import SearchConfig, ServiceConfig
 from planner.graph.errors import GraphError, NoRouteError, QueryError
@@ -231,7 +233,10 @@ class GraphRegistry:
                 return False
             self.planners = planners
             self.generation += 1
-        log.info("reloaded %d graph(s): generation %d", len(planners), self.generation)
+        del planners
+        gc.collect()
+        release_unused()  # the graphs replaced, once their last requests are done
+        log.info("reloaded %d graph(s): generation %d", len(self.planners), self.generation)
         return True
 
 
@@ -348,6 +353,10 @@ def _not_found(detail: str) -> JSONResponse:
 # ------------------------------------------------------------------------------------------- running
 
 
+MALLOC_ARENAS = 2
+"""glibc heaps shared by the server's threads (the event loop, the thread pool, reloads)."""
+
+
 def run_server(
     dirs: Sequence[str | Path],
     *,
@@ -360,10 +369,13 @@ def run_server(
     """Serve the graphs in ``dirs`` until SIGINT/SIGTERM (in-flight requests finish first).
 
     SIGHUP reloads the graph directories (see :class:`GraphRegistry`); the load runs in a thread, so
-    requests keep being answered from the old graphs meanwhile.
+    requests keep being answered from the old graphs meanwhile. The threads share :data:`MALLOC_ARENAS`
+    heaps (:func:`~datatools.memory.limit_malloc_arenas`), so memory freed by a reload or a request is
+    reused by the next instead of growing the process.
     """
     import uvicorn
 
+    limit_malloc_arenas(MALLOC_ARENAS)
     config = config or ServiceConfig()
     with torch_threads(config.torch_threads):
         registry = GraphRegistry.load(dirs, config, loader)

@@ -13,8 +13,9 @@ carries the parent's high-water mark across fork+exec into it.)
     python tests/benchmarks/bench_bags.py [--images 5000] [--containers rosbag1,rosbag2-mcap] [--repeat 3]
 
 ``--one-trajectory``: peak RSS of ``revind convert bag`` on bags that are ONE trajectory of N, 2N and 4N frames
-(``--max-segment-frames`` above the length), beside the floor's, as ratios. Targets: ours(4N) <= 1.05 ours(N);
-ours <= 2 floor + 100 MB.
+(``--max-segment-frames`` above the length), beside the floor's, as ratios, and what ours holds above the
+floor against that at N (the floor's own growth, e.g. a reader's message index, is not ours to cut).
+Targets: ours(4N) <= 1.05 ours(N); ours <= 2 floor + 100 MB.
 
     python tests/benchmarks/bench_bags.py --one-trajectory [--frames 2000] [--containers rosbag1]
 """
@@ -162,12 +163,14 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
                 }
             )
             first = next(r for r in rows if r["container"] == container)
+            above_n = first["ours_peak_rss_mb"] - first["floor_peak_rss_mb"]
             print(
                 f"{container:<14} one trajectory of {meta['num_frames']:>5} frames ({k}N): peak RSS ours "
                 f"{ours_rss:6.1f} MB, floor {floor_rss:5.1f} MB = {ours_rss / floor_rss:4.2f}x "
                 f"(target <= 2x + 100 MB = {2 * floor_rss + 100:5.1f} MB); ours/ours(N) "
                 f"{ours_rss / first['ours_peak_rss_mb']:.3f}, floor/floor(N) "
-                f"{floor_rss / first['floor_peak_rss_mb']:.3f} (target <= 1.05)",
+                f"{floor_rss / first['floor_peak_rss_mb']:.3f} (target <= 1.05); ours above the floor "
+                f"{ours_rss - floor_rss:5.1f} MB = {(ours_rss - floor_rss) / above_n:.3f}x at N",
                 flush=True,
             )
     return rows

@@ -1,7 +1,9 @@
-"""A conversion imports no pandas (pyarrow would, to probe its inputs); pandas works as usual afterwards."""
+"""A conversion imports no pandas (pyarrow would, to probe its inputs), pandas works as usual afterwards; the glibc
+arena limit is set unless the environment sets one."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -64,3 +66,22 @@ def test_a_bag_conversion_imports_no_pandas(tmp_path: Path) -> None:
     pytest.importorskip("pandas")
     out = _run(CONVERT, str(tmp_path)).strip().splitlines()[-1]
     assert out == "pandas imported before: False after: False"
+
+
+ARENAS = """
+from datatools.memory import limit_malloc_arenas, release_unused
+print(limit_malloc_arenas(2))
+release_unused()
+"""
+
+
+def test_the_arena_limit_is_set_unless_the_environment_names_one() -> None:
+    import platform
+
+    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's mallopt")
+    assert _run(ARENAS).strip() == "True"
+    env = {**os.environ, "MALLOC_ARENA_MAX": "4"}
+    proc = subprocess.run([sys.executable, "-c", ARENAS], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"
