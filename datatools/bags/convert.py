@@ -26,7 +26,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -325,9 +325,10 @@ def _jpeg_sizes(frames: Iterable[Candidate], options: BagOptions, path: Path) ->
         if not isinstance(f.payload, SizedImage):
             assert f.payload is not None  # set by the matcher
             try:
-                f.payload = SizedImage(f.payload.nbytes, len(f.payload.jpeg(options.jpeg_quality)))  # type: ignore[arg-type]
+                sized = SizedImage(f.payload.nbytes, len(f.payload.jpeg(options.jpeg_quality)))
             except RevindError as err:
                 raise type(err)(err.problem, path=path, field=err.field, hint=err.hint) from None
+            f.payload = sized  # type: ignore[assignment]  # the first pass keeps sizes where payloads were
         yield f
 
 
@@ -526,10 +527,10 @@ def convert_one(
             if not np.array_equal(stamps, stamps_planned[done : done + k]):
                 raise _changed(path)
             if k:
-                jpegs = _binary([f.jpeg for f in piece.frames])  # type: ignore[misc]
+                jpegs = _binary(cast(list[bytes | memoryview], [f.jpeg for f in piece.frames]))  # set by _encode
                 digests = [f.digest for f in piece.frames]
                 piece.frames.clear()  # the JPEGs live on in the joined buffer only
-                sink.append(jpegs, digests)  # type: ignore[arg-type]
+                sink.append(jpegs, digests)
                 del jpegs
             done += k
             report.frames += k
