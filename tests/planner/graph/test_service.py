@@ -131,11 +131,14 @@ def test_concurrent_requests(server: str) -> None:
 
 
 def test_graceful_shutdown_finishes_the_request_in_flight(planners) -> None:
+    entered = threading.Event()
+
     class SlowPlanner:
         def __init__(self, inner: Planner) -> None:
             self.inner, self.graph, self.model = inner, inner.graph, inner.model
 
         def plan(self, *args, **kwargs):
+            entered.set()
             time.sleep(0.6)
             return self.inner.plan(*args, **kwargs)
 
@@ -148,7 +151,7 @@ def test_graceful_shutdown_finishes_the_request_in_flight(planners) -> None:
 
         t = threading.Thread(target=call)
         t.start()
-        time.sleep(0.2)  # the request is in flight when the server is told to stop
+        assert entered.wait(10), "the request never reached the planner"  # in flight when the server stops
     t.join(10)
     assert result.get("status") == 200
     with pytest.raises(httpx.TransportError):
