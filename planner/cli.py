@@ -25,7 +25,10 @@ def _configure_demo(demo: argparse.ArgumentParser) -> None:
 
     demo.add_argument("-o", "--output", default=None, metavar="DIR", help="where to write (default: a temp dir)")
     demo.add_argument("--preset", choices=sorted(SETTINGS), default="demo", help="demo (default) or tiny (tests)")
-    demo.add_argument("--steps", type=int, default=None, help="IQL updates (default: the cpu preset's)")
+    demo.add_argument("--steps", type=int, default=None, help="IQL updates end to end (default: the cpu preset's)")
+    demo.add_argument(
+        "--phase2-steps", type=int, default=None, help="IQL updates on cached features (default: the cpu preset's)"
+    )
     demo.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     demo.add_argument("--fresh", action="store_true", help="redo every stage even if its output exists")
     demo.add_argument("--recon-only", action="store_true", help="only convert and describe the bundled RECON sample")

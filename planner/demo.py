@@ -38,7 +38,9 @@ class DemoSettings:
 
     synth_preset: str = "demo"
     train_steps: int | None = None
-    """IQL updates; None keeps the ``cpu`` preset's."""
+    """IQL updates end to end (phase 1); None keeps the ``cpu`` preset's."""
+    train_phase2_steps: int | None = None
+    """IQL updates on cached encoder features (phase 2); None keeps the ``cpu`` preset's."""
     pairs: int = 24
     """Start/goal pairs planned under every reward."""
     bins: tuple[tuple[float, float], ...] = ((50.0, 150.0), (150.0, 500.0))
@@ -54,6 +56,7 @@ SETTINGS = {
     "tiny": DemoSettings(
         synth_preset="tiny",
         train_steps=60,
+        train_phase2_steps=60,
         pairs=4,
         bins=((5.0, 40.0), (40.0, 120.0)),
         closed_loop_pairs=1,
@@ -76,6 +79,8 @@ def run_demo(args: argparse.Namespace) -> int:
     settings = replace(SETTINGS[args.preset], workers=args.workers)
     if args.steps is not None:
         settings = replace(settings, train_steps=args.steps)
+    if args.phase2_steps is not None:
+        settings = replace(settings, train_phase2_steps=args.phase2_steps)
     table = run_pipeline(out, settings)
     if args.json:
         print(json.dumps(table, indent=2))
@@ -193,6 +198,8 @@ def train_run(dataset_dir: Path, run_dir: Path, settings: DemoSettings, *, resum
     config = IQLConfig.from_json(RunDir(run_dir).meta.config_json) if resume else preset("cpu")
     if settings.train_steps is not None:
         config = config.replace(steps=settings.train_steps)
+    if settings.train_phase2_steps is not None:
+        config = config.replace(phase2_steps=settings.train_phase2_steps)
     progress = sys.stderr.isatty()
     train(dataset_dir, ["grass", "sunny"], run_dir, config, resume=resume, overwrite=not resume, progress=progress)
 

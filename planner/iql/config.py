@@ -7,9 +7,9 @@ here. Default ``beta = 1.0``: with reward −1 per step an advantage of 1 is one
 half a step of advantage, so the actor would copy only the luckiest samples).
 
 Value propagation: the Polyak target moves a fraction ``polyak`` per step, so a value needs roughly
-``1 / polyak`` steps to pass one Bellman backup into the target and ``steps * polyak`` ≳ the goal horizon
-for values to reach the farthest goals. ``paper``: 0.005 x its 1M default steps = 5000 ≫ 50.
-``cpu``: 0.02 x 6000 = 120 ≥ 25 (its goal horizon).
+``1 / polyak`` steps to pass one Bellman backup into the target and ``total_steps * polyak`` (both phases
+move the target) ≳ the goal horizon for values to reach the farthest goals. ``paper``: 0.005 x its 1M
+default steps = 5000 ≫ 50. ``cpu``: 0.02 x (3000 + 3000) = 120 ≥ 25 (its goal horizon).
 """
 
 from __future__ import annotations
@@ -158,9 +158,12 @@ def paper_preset() -> IQLConfig:
 def cpu_preset() -> IQLConfig:
     """Sized for a 2-core CPU: three rewards plus the distance head in minutes, not hours.
 
-    Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02, 6000 steps and goals 10..25 steps
-    ahead, so that steps x polyak = 120 ≥ 25 (values propagate over the whole goal horizon). One torch
-    thread: with two, torch spins on a loaded 2-core machine.
+    Impala 8/16/16 x 1 block, heads 128x128, batch 64, Polyak 0.02 and goals 10..25 steps ahead. Two
+    phases: 3000 steps end to end (the encoder learns), then 3000 of the heads and actors on cached crop
+    features, several times cheaper each; total_steps x polyak = 120 ≥ 25 (values propagate over the
+    whole goal horizon). ``python tests/benchmarks/bench_values.py OUT --steps N --phase2-steps M``
+    measures the value ranking and both phases' steps/s of a split. One torch thread: with two, torch
+    spins on a loaded 2-core machine.
 
     Collision cost C = 30: it must exceed the cost of the farthest goal trained on (25 steps ahead:
     ``(1 - γ^25) / (1 - γ)`` = 22.2 at k = 1). ``python tests/benchmarks/bench_values.py OUT
@@ -174,7 +177,8 @@ def cpu_preset() -> IQLConfig:
         polyak=0.02,
         goal_max_steps=25,
         collision_cost=30.0,
-        steps=6000,
+        steps=3000,
+        phase2_steps=3000,
         threads=1,
         log_every=100,
         checkpoint_every=1000,

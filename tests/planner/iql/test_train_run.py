@@ -87,7 +87,7 @@ def test_presets_keep_the_paper_values_and_the_cpu_bounds() -> None:
     assert paper.encoder_channels == (16, 32, 32) and paper.encoder_blocks == 2 and paper.batch_size == 256
     assert paper.polyak == 0.005 and paper.gamma == 0.99 and paper.expectile == 0.9 and paper.learning_rate == 3e-4
     assert paper.image_size == (64, 48) and paper.crop_pad == 4 and paper.goal_max_steps == 50
-    assert cpu.goal_max_steps <= 25 and cpu.steps * cpu.polyak >= cpu.goal_max_steps
+    assert cpu.goal_max_steps <= 25 and cpu.total_steps * cpu.polyak >= cpu.goal_max_steps
 
 
 @pytest.mark.parametrize("name", PRESETS)
