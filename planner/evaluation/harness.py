@@ -54,7 +54,7 @@ class EvalSettings:
     step_factor: float = 3.0
     """Step limit = step_factor x the true shortest path / 0.28 m + 60 steps."""
     baseline_steps: int | None = None
-    """Updates of the baselines trained here; None = the IQL run's (the same preset sizes)."""
+    """Updates of the baselines trained here (end to end); None = the IQL run's in both its phases."""
     record_pairs_per_bin: int = 1
     """Pairs per bin drawn in the recording (every method's path under every reward)."""
     goal_radius_m: float = 2.0  # success: within this of the goal
@@ -66,7 +66,7 @@ PRESETS: dict[str, EvalSettings] = {
 }
 """``demo``: one pair per bin on the demo's one held-out world, baselines of 600 updates (within 15 minutes
 of a 2-core machine). ``bench``: five pairs per bin on each of the bench set's two held-out worlds (ten
-episodes per method, reward and bin), baselines with the IQL run's own step count."""
+episodes per method, reward and bin), baselines with the IQL run's own update count (both its phases)."""
 
 
 @dataclass(frozen=True)
@@ -146,8 +146,9 @@ def ensure_baselines(
 
     dataset = Path(dataset) if dataset is not None else Path(iql_run.meta.dataset.path)
     config = iql_run.config
-    if settings.baseline_steps is not None:
-        config = config.replace(steps=settings.baseline_steps)
+    # one phase, end to end, for as many updates as the IQL run made in both of its phases
+    steps = config.total_steps if settings.baseline_steps is None else settings.baseline_steps
+    config = config.replace(steps=steps, phase2_steps=0)
     config = config.replace(threads=1)
     runs: dict[str, Path] = {}
     jobs: list[tuple[str, str | None, Path, str | None]] = []
