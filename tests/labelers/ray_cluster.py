@@ -4,8 +4,10 @@ Each node is one ``ray start --block`` in a session of its own; :meth:`LocalRayC
 process of those sessions (and any whose command line names this cluster's temporary folder), by id,
 so that other people's Ray processes on the machine are never touched. The head's port is picked free.
 
-Ray starts clusters with token authentication: the cluster makes its own token, gives it to every node and
-sets it in this process (the driver) while the cluster runs, so no token on the machine is needed or used.
+Ray starts clusters with token authentication. The clusters of one process share one token, made here and
+set in this process's environment (the driver's) at the first start and left there: Ray's driver keeps the
+first token it loads for the life of the process, so a later local ``ray.init`` must start its cluster with
+the same token. No token on the machine is needed or used.
 """
 
 from __future__ import annotations
@@ -52,8 +54,7 @@ class LocalRayCluster:
         self.port = free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.procs: list[subprocess.Popen] = []
-        self.token = secrets.token_hex(32)
-        self._driver_token: str | None = None
+        self.token = os.environ.setdefault(TOKEN_ENV, secrets.token_hex(32))
 
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)
@@ -88,8 +89,6 @@ class LocalRayCluster:
             f"--temp-dir={self.temp_dir}",
             "--include-dashboard=false",
         ]
-        self._driver_token = os.environ.get(TOKEN_ENV)
-        os.environ[TOKEN_ENV] = self.token
         self._start_node(head, 0)
         self._wait(lambda: self._port_open(), timeout_s, "the head node")
         for i in range(len(self.worker_cpus)):
@@ -144,11 +143,6 @@ class LocalRayCluster:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=5)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
-        if os.environ.get(TOKEN_ENV) == self.token:
-            if self._driver_token is None:
-                os.environ.pop(TOKEN_ENV, None)
-            else:
-                os.environ[TOKEN_ENV] = self._driver_token
 
     def __enter__(self) -> LocalRayCluster:
         return self.start()
