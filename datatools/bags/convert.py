@@ -534,7 +534,6 @@ def convert_one(
                 del jpegs
             done += k
             report.frames += k
-            piece.frames.clear()
             if piece.last:
                 sink.end()
                 report.trajectories += 1

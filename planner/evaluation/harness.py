@@ -148,8 +148,7 @@ def ensure_baselines(
     config = iql_run.config
     # one phase, end to end, for as many updates as the IQL run made in both of its phases
     steps = config.total_steps if settings.baseline_steps is None else settings.baseline_steps
-    config = config.replace(steps=steps, phase2_steps=0)
-    config = config.replace(threads=1)
+    config = config.replace(steps=steps, phase2_steps=0, threads=1)
     runs: dict[str, Path] = {}
     jobs: list[tuple[str, str | None, Path, str | None]] = []
     for method, reward in baseline_runs_needed(settings):

@@ -55,11 +55,14 @@ def main() -> int:
     own_mean = splits["held-out"][0].action.mean(0)
     runs = {"BC": bc, **({"IQL": load_run(args.iql)} if args.iql else {})}
     print(f"BC run: {bc.step} updates; waypoint MSE (m^2) on relabelled samples, {args.samples} per split")
-    print(f"{'split':9s} " + " ".join(f"{k:>8s}" for k in runs) + f" {'train-mean':>10s} {'own-mean':>9s}")
+    header = " ".join(f"{k:>8s}" for k in runs) + f" {'train-mean':>10s} {'own-mean':>9s} {'BC/train-mean':>13s}"
+    print(f"{'split':9s} {header}")
     for split, (batch, frames) in splits.items():
         preds = {k: r.policy(r.encode(np.asarray(frames[batch.frame])), batch.goal) for k, r in runs.items()}
         row = " ".join(f"{mse(v, batch.action):8.4f}" for v in preds.values())
-        print(f"{split:9s} {row} {mse(train_mean[None], batch.action):10.4f} {mse(own_mean[None], batch.action):9.4f}")
+        baseline = mse(train_mean[None], batch.action)
+        ratio = mse(preds["BC"], batch.action) / baseline
+        print(f"{split:9s} {row} {baseline:10.4f} {mse(own_mean[None], batch.action):9.4f} {ratio:12.2f}x")
         far = ~batch.reached
         bias = (preds["BC"][far] - batch.action[far]).mean(0)
         share = float((bias**2).mean()) / mse(preds["BC"][far], batch.action[far])
