@@ -1,9 +1,10 @@
 """Open any bag container as one stream of decoded messages in recording (log-time) order.
 
-Supported: ROS1 ``.bag``; rosbag2 folders (``metadata.yaml`` with sqlite3 or mcap storage); bare ``.db3``;
-``.mcap`` with the ``ros2`` profile (rosbag2 or any other writer: rosbags' AnyReader) and MCAP files of
-other profiles, notably ``ros1`` (the ``mcap`` reader; messages decoded with a rosbags typestore built
-from the file's schemas, so every container yields the same message classes).
+Supported: ROS1 ``.bag`` (read chunk by chunk without a message index, :mod:`datatools.bags.ros1`; rosbags'
+reader for the bags that reader declines); rosbag2 folders (``metadata.yaml`` with sqlite3 or mcap
+storage); bare ``.db3``; ``.mcap`` with the ``ros2`` profile (rosbag2 or any other writer: rosbags'
+AnyReader) and MCAP files of other profiles, notably ``ros1`` (the ``mcap`` reader; messages decoded with
+a rosbags typestore built from the file's schemas, so every container yields the same message classes).
 
 rosbags >= 0.11.6 can silently yield zero messages from a rosbag2 folder (its reader matches the
 connections of ``metadata.yaml`` against those of the storage files by QoS and type hash; when they
@@ -25,6 +26,7 @@ from pathlib import Path, PurePath
 from types import TracebackType
 from typing import Any
 
+from datatools.bags import ros1
 from datatools.bags.errors import BagError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -179,6 +181,97 @@ class RosbagsContainer(Container):
 
     def is_ros1(self, topic: str) -> bool:
         return not self._reader.is2
+
+
+class Ros1BagContainer(Container):
+    """A ROS1 ``.bag`` read chunk by chunk (:mod:`datatools.bags.ros1`), its messages decoded with a rosbags
+    typestore built from the bag's message definitions (as rosbags' AnyReader builds it); bags that reader
+    declines (chunks overlapping in time, ...) are read with rosbags' reader (kind ``rosbag1-rosbags``)."""
+
+    kind = "rosbag1"
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self._bag: ros1.Ros1Bag | None = None
+        self._rosbags: RosbagsContainer | None = None
+        self._typestore: Any = None
+        self._conns: dict[str, list[ros1.Connection]] = {}
+
+    def open(self) -> None:
+        bag = ros1.open_bag(self.path)
+        if bag is not None:
+            try:
+                self._typestore = _ros1_typestore(bag.connections)
+            except Exception:  # noqa: BLE001 - rosbags' reader gives its own error for such definitions
+                bag.close()
+                bag = None
+        if bag is None:
+            self.kind = "rosbag1-rosbags"
+            self._rosbags = RosbagsContainer(self.path, self.kind)
+            self._rosbags.open()
+            return
+        self._bag = bag
+        for conn in bag.connections:
+            self._conns.setdefault(conn.topic, []).append(conn)
+
+    def close(self) -> None:
+        if self._rosbags is not None:
+            self._rosbags.close()
+        if self._bag is not None:
+            self._bag.close()
+        self._bag = self._rosbags = None
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        if self._rosbags is not None:
+            return self._rosbags.topics
+        assert self._bag is not None
+        counts = self._bag.counts
+        out = {}
+        for topic, conns in self._conns.items():
+            types = {c.msgtype for c in conns}
+            msgtype = normalise_msgtype(types.pop()) if len(types) == 1 else "?"
+            out[topic] = TopicInfo(topic, msgtype, sum(counts[c.id] for c in conns))
+        return out
+
+    def _iter(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
+        if self._rosbags is not None:
+            yield from self._rosbags._iter(topics)
+            return
+        assert self._bag is not None
+        ids = {c.id for t in topics for c in self._conns.get(t, ())}
+        if ids:
+            yield from ((conn.topic, t, raw) for conn, t, raw in self._bag.messages(ids))
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        if self._rosbags is not None:
+            return self._rosbags.deserialize(topic, raw)
+        from rosbags.serde import SerdeError
+
+        msgtype = normalise_msgtype(self._conns[topic][0].msgtype)
+        try:
+            return self._typestore.deserialize_ros1(raw, msgtype)
+        except SerdeError as err:
+            raise BagError(f"a message cannot be decoded as {msgtype} ({err})", path=self.path, field=topic) from None
+
+    def is_ros1(self, topic: str) -> bool:
+        return True
+
+
+def _ros1_typestore(connections: list[ros1.Connection]) -> Any:
+    """A typestore of the connections' message definitions, each checked against its md5sum."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    types: dict[str, Any] = {}
+    for conn in connections:
+        types.update(get_types_from_msg(conn.msgdef, normalise_msgtype(conn.msgtype)))
+    typestore = get_typestore(Stores.EMPTY)
+    typestore.register(types)
+    for conn in connections:
+        have = typestore.generate_msgdef(normalise_msgtype(conn.msgtype))[1]
+        if conn.md5sum and have != conn.md5sum:
+            raise ValueError(f"{conn.msgtype}: md5sum {conn.md5sum} != {have}")
+    return typestore
 
 
 class Rosbag2FolderContainer(RosbagsContainer):
@@ -510,7 +603,7 @@ def open_container(path: str | Path) -> Container:
         )
     suffix = path.suffix.lower()
     if suffix == ".bag":
-        return RosbagsContainer(path, "rosbag1")
+        return Ros1BagContainer(path)
     if suffix == ".db3":
         return RosbagsContainer(path, "db3")
     if suffix == ".mcap":

@@ -15,8 +15,9 @@ synchroniser's short window of images, one piece and one row group besides those
 length of a trajectory; ``--max-segment-frames`` only chooses how long trajectories may be. Between the
 passes the memory the first freed goes back to the system (:func:`~datatools.memory.release_unused`), and
 the driver keeps pyarrow from importing pandas. What still grows with a trajectory: its planned columns, the
-heading fit's sparse system during the first pass, and the container reader's own message index (rosbags'
-ROS1 reader indexes every message). Measured by ``python tests/benchmarks/bench_bags.py --one-trajectory``.
+heading fit's sparse system during the first pass, and a container reader's own index (ROS1 bags are read
+without one, :mod:`datatools.bags.ros1`, unless that reader declines the bag). Measured by
+``python tests/benchmarks/bench_bags.py --one-trajectory``.
 """
 
 from __future__ import annotations

@@ -111,11 +111,13 @@ print(time.perf_counter() - t, time.process_time() - c, hwm, report.frames)
 
 
 CLI = """
-import sys
+import resource, sys, time
+t = time.perf_counter()
 from revind.cli import main
 code = main(sys.argv[1:])
 hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM"))
-print(0, 0, hwm, code or 0)
+use = resource.getrusage(resource.RUSAGE_SELF)
+print(time.perf_counter() - t, use.ru_utime + use.ru_stime, hwm, code or 0)
 """
 
 
@@ -148,7 +150,7 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
             out = WORK / "out-one"
             shutil.rmtree(out, ignore_errors=True)
             argv = ["convert", "bag", str(bag), "-o", str(out), "--max-segment-frames", str(10 * images)]
-            _w, _c, ours_rss, code = measure(CLI, *argv)
+            _w, ours_cpu, ours_rss, code = measure(CLI, *argv)
             meta = json.loads((out / "dataset.json").read_text())
             if code != 0 or meta["num_trajectories"] != 1:
                 raise SystemExit(f"{bag}: exit {code}, {meta['num_trajectories']} trajectories (expected one)")
@@ -159,6 +161,7 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
                     "floor_peak_rss_mb": round(floor_rss, 1),
                     "ours_peak_rss_mb": round(ours_rss, 1),
                     "ours_over_floor": round(ours_rss / floor_rss, 2),
+                    "ours_cpu_s": round(ours_cpu, 2),
                     "target_mb": round(2 * floor_rss + 100, 1),
                 }
             )
@@ -170,7 +173,8 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
                 f"(target <= 2x + 100 MB = {2 * floor_rss + 100:5.1f} MB); ours/ours(N) "
                 f"{ours_rss / first['ours_peak_rss_mb']:.3f}, floor/floor(N) "
                 f"{floor_rss / first['floor_peak_rss_mb']:.3f} (target <= 1.05); ours above the floor "
-                f"{ours_rss - floor_rss:5.1f} MB = {(ours_rss - floor_rss) / above_n:.3f}x at N",
+                f"{ours_rss - floor_rss:5.1f} MB = {(ours_rss - floor_rss) / above_n:.3f}x at N; CPU ours "
+                f"{ours_cpu:5.2f} s (imports included)",
                 flush=True,
             )
     return rows
