@@ -32,7 +32,7 @@ from tqdm import tqdm
 from datatools.dataset import DatasetWriter, SegmentResult, ShardSequenceWriter
 from datatools.engines import LOCAL, EngineConfig, ray_map, report_progress, run_calls
 from datatools.errors import OutputExistsError, RevindError
-from datatools.memory import without_pandas
+from datatools.memory import arrow_pool, without_pandas
 
 ON_ERROR = ("fail", "skip")
 Trajectory = tuple[pa.Table, dict[str, Any], list[bytes]]
@@ -233,10 +233,11 @@ def _walk(folder: Path, layout: SourceLayout) -> Iterator[Path]:
 def run_task(source: Source[Item], items: Sequence[Item], segment: ShardSequenceWriter, on_error: str) -> TaskResult:
     """Convert a run of items into one segment of shards (in a worker process, a Ray task, or inline).
 
-    pandas is not imported meanwhile (:func:`~datatools.memory.without_pandas`)."""
+    pandas is not imported meanwhile (:func:`~datatools.memory.without_pandas`), and pyarrow allocates from
+    its jemalloc pool (:func:`~datatools.memory.arrow_pool`)."""
     result = TaskResult(None)
     try:
-        with without_pandas():
+        with without_pandas(), arrow_pool():
             for item in items:
                 written = _convert_item(source, item, segment, on_error, result)
                 report_progress(1)

@@ -8,6 +8,9 @@
 - :func:`release_unused`: memory freed by pyarrow's pool and by ``malloc`` goes back to the system, so a
   stage that allocated much and freed it (a first pass, a least-squares fit) does not raise the peak of the
   stages after it.
+- :func:`arrow_pool`: pyarrow's jemalloc pool for a scope. pyarrow's default pool on Linux (mimalloc) keeps
+  pages it was given back and hands out huge pages, so what a first pass allocated and freed stays resident
+  through the stages after it, more the longer the input; jemalloc returns it.
 - :func:`limit_malloc_arenas`: glibc gives threads their own heaps (up to eight per core); memory freed in
   one is not reused by another. A long-running server whose thread pool and reload threads allocate and
   free large objects grows through that; with few arenas the memory freed is reused.
@@ -68,6 +71,32 @@ def without_pandas() -> Iterator[None]:
                 if _depth == 0:
                     with contextlib.suppress(ValueError):
                         sys.meta_path.remove(_FINDER)
+
+
+POOL_VARIABLE = "ARROW_DEFAULT_MEMORY_POOL"
+
+
+@contextlib.contextmanager
+def arrow_pool(name: str = "jemalloc") -> Iterator[None]:
+    """pyarrow allocates from its ``name`` pool (jemalloc, mimalloc, system) while active, then from the
+    pool it used before (each buffer returns to the pool it came from). Nothing changes where that pool
+    is not built into pyarrow, or where ``ARROW_DEFAULT_MEMORY_POOL`` chose one."""
+    import pyarrow as pa
+
+    make = {"jemalloc": pa.jemalloc_memory_pool, "mimalloc": pa.mimalloc_memory_pool, "system": pa.system_memory_pool}
+    before = pa.default_memory_pool()
+    try:
+        pool = None if POOL_VARIABLE in os.environ else make[name]()
+    except NotImplementedError:
+        pool = None
+    if pool is None or pool.backend_name == before.backend_name:
+        yield
+        return
+    pa.set_memory_pool(pool)
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(before)
 
 
 @cache

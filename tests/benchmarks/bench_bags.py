@@ -14,7 +14,9 @@ carries the parent's high-water mark across fork+exec into it.)
 
 ``--one-trajectory``: peak RSS of ``revind convert bag`` on bags that are ONE trajectory of N, 2N and 4N frames
 (``--max-segment-frames`` above the length), beside the floor's, as ratios, and what ours holds above the
-floor against that at N (the floor's own growth, e.g. a reader's message index, is not ours to cut).
+floor against that at N (the floor's own growth, e.g. a reader's message index, is not ours to cut); for
+ROS1 also the floor of the reader the conversion uses (iterating and deserialising with
+:class:`~datatools.bags.containers.Ros1BagContainer`, which keeps no message index).
 Targets: ours(4N) <= 1.05 ours(N); ours <= 2 floor + 100 MB.
 
     python tests/benchmarks/bench_bags.py --one-trajectory [--frames 2000] [--containers rosbag1]
@@ -96,6 +98,24 @@ hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startsw
 print(time.perf_counter() - t, time.process_time() - c, hwm, n)
 """
 
+# ROS1 bags as the conversion reads them: the index-free reader (rosbags' reader indexes every message)
+FLOOR_ROS1_OWN = """
+import sys, time
+from pathlib import Path
+from datatools.bags.containers import Ros1BagContainer
+topics = sys.argv[2].split(',')
+t = time.perf_counter()
+c = time.process_time()
+n = 0
+with Ros1BagContainer(Path(sys.argv[1])) as bag:
+    assert bag.kind == "rosbag1", bag.kind
+    for topic, _log, raw in bag.messages(topics):
+        bag.deserialize(topic, raw)
+        n += 1
+hwm = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM"))
+print(time.perf_counter() - t, time.process_time() - c, hwm, n)
+"""
+
 OURS = """
 import sys, time, shutil
 from pathlib import Path
@@ -147,6 +167,7 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
             bag = make_bag(images, container, jpegs)
             floor = FLOOR_MCAP_ROS1 if container == "mcap-ros1" else FLOOR
             floor_rss = measure(floor, str(bag), ",".join(TOPICS))[2]
+            own = measure(FLOOR_ROS1_OWN, str(bag), ",".join(TOPICS))[2] if container == "rosbag1" else None
             out = WORK / "out-one"
             shutil.rmtree(out, ignore_errors=True)
             argv = ["convert", "bag", str(bag), "-o", str(out), "--max-segment-frames", str(10 * images)]
@@ -162,6 +183,7 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
                     "ours_peak_rss_mb": round(ours_rss, 1),
                     "ours_over_floor": round(ours_rss / floor_rss, 2),
                     "ours_cpu_s": round(ours_cpu, 2),
+                    "own_reader_floor_peak_rss_mb": None if own is None else round(own, 1),
                     "target_mb": round(2 * floor_rss + 100, 1),
                 }
             )
@@ -174,7 +196,8 @@ def one_trajectory(frames: int, containers: list[str], jpegs: list[bytes]) -> li
                 f"{ours_rss / first['ours_peak_rss_mb']:.3f}, floor/floor(N) "
                 f"{floor_rss / first['floor_peak_rss_mb']:.3f} (target <= 1.05); ours above the floor "
                 f"{ours_rss - floor_rss:5.1f} MB = {(ours_rss - floor_rss) / above_n:.3f}x at N; CPU ours "
-                f"{ours_cpu:5.2f} s (imports included)",
+                f"{ours_cpu:5.2f} s (imports included)"
+                + ("" if own is None else f"; the index-free reader's floor {own:5.1f} MB"),
                 flush=True,
             )
     return rows

@@ -85,3 +85,23 @@ def test_the_arena_limit_is_set_unless_the_environment_names_one() -> None:
     proc = subprocess.run([sys.executable, "-c", ARENAS], capture_output=True, text=True, cwd=ROOT, env=env)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+def test_arrow_pool_is_scoped_and_yields_to_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+    import pyarrow as pa
+
+    from datatools.memory import POOL_VARIABLE, arrow_pool
+
+    monkeypatch.delenv(POOL_VARIABLE, raising=False)
+    before = pa.default_memory_pool().backend_name
+    other = "system" if before != "system" else "mimalloc"
+    with arrow_pool(other):
+        assert pa.default_memory_pool().backend_name == other
+        kept = pa.array(np.arange(1000.0))
+    assert pa.default_memory_pool().backend_name == before
+    assert kept.sum().as_py() == 499500.0  # a buffer outlives the scope of its pool
+    del kept
+    monkeypatch.setenv(POOL_VARIABLE, before)
+    with arrow_pool(other):
+        assert pa.default_memory_pool().backend_name == before
