@@ -22,6 +22,7 @@ chunks -- and the caller reads those with rosbags. A truncated or damaged bag ra
 from __future__ import annotations
 
 import bz2
+import os
 import struct
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
@@ -94,6 +95,12 @@ def _fields(buf: bytes, path: Path, where: str) -> dict[str, bytes]:
 
 
 def _read(f: BinaryIO, size: int, path: Path, what: str) -> bytes:
+    """``size`` bytes at ``f``'s position (a length past the end of the file is refused before reading)."""
+    left = os.fstat(f.fileno()).st_size - f.tell()
+    if size > left:
+        raise BagError(
+            f"is truncated: {what} needs {size} bytes, the file has {max(left, 0)} left", path=path, hint=REINDEX
+        )
     data = f.read(size)
     if len(data) != size:
         raise BagError(f"is truncated: {what} ends after {len(data)} of {size} bytes", path=path, hint=REINDEX)

@@ -131,3 +131,13 @@ def test_counts_are_checked_against_the_chunk_infos(tmp_path: Path) -> None:
     bag.write_bytes(bytes(data))
     with Ros1BagContainer(bag) as c, pytest.raises(BagError, match="index promises"):
         list(c.messages(list(c.topics)))
+
+
+def test_a_real_recorders_bag_reads_as_rosbags_reads_it() -> None:
+    # robot_localization's Husky drive, written by ROS's own recorder (bz2 chunks, connection records inside)
+    bag = Path(__file__).resolve().parents[2] / "data" / "robot_localization" / "test1.bag"
+    ours = Ros1BagContainer(bag)
+    topics, got = read(ours)
+    assert ours.kind == "rosbag1"
+    want_topics, want = read(RosbagsContainer(bag, "rosbag1"))
+    assert topics == want_topics and got == want and len(got) == 16806
