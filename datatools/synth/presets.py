@@ -1,14 +1,16 @@
 """What one ``revind synth`` run makes: :class:`SynthConfig` and the named presets.
 
+Both ``bench`` and ``demo`` build shaded worlds: avenue trees on both sides of every road, twice the
+default groves and a sun 18-25 degrees high, so that shade is common enough for sun against shade to be
+a choice (with the default layout ~90% of the open ground is sunlit and a route's length alone predicts
+its sunny cost; shaded, ~40% of lawns and pavement are in shade and parking lots stay mostly sunny).
+
 - ``bench``: the fixed benchmark set every later figure uses: 4 training worlds x 500 exploration
   episodes and 2 held-out worlds x 20 traversals (+ 50 exploration episodes each, on which values are
-  evaluated near obstacles), 400 m worlds, 160x120 images, seed 0.
-- ``demo``: for the end-to-end demo on 2 cores: one 300 m training world x 160 episodes and one
+  evaluated near obstacles), 400 m shaded worlds, 160x120 images, seed 0.
+- ``demo``: for the end-to-end demo on 2 cores: one 300 m shaded training world x 160 episodes and one
   held-out world with 3 places 50-160 m apart, each ordered pair driven three ways (the shortest way,
-  by the lawns, by the sunny side: 18 traversals), at 160x120, ~19k frames. Its worlds have avenue
-  trees on both sides of every road, twice the default groves and a sun 18-25 degrees high, so that
-  shade is common enough to choose against (with the default layout ~90% of the open ground is sunlit;
-  here ~40% of lawns and pavement are in shade, parking lots stay mostly sunny).
+  by the lawns, by the sunny side: 18 traversals), at 160x120, ~19k frames.
 - ``tiny``: for tests: one 120 m training world x 8 episodes and one held-out world x 2 short
   traversals at 160x120 (seconds).
 """
@@ -54,6 +56,15 @@ class SynthConfig:
     traversal: TraversalConfig = field(default_factory=TraversalConfig)
 
 
+SHADED_WORLD = WorldConfig(
+    street_tree_prob=1.0,
+    street_tree_both_sides_prob=1.0,
+    street_tree_spacing_m=(5.0, 8.0),
+    sun_elevation_deg=(18.0, 25.0),
+    groves_per_ha=3.0,
+)
+"""The default office park with avenues on every road, twice the groves and a low sun."""
+
 PRESETS: dict[str, SynthConfig] = {
     "bench": SynthConfig(
         preset="bench",
@@ -63,6 +74,7 @@ PRESETS: dict[str, SynthConfig] = {
         episodes_per_world=500,
         traversals_per_world=20,
         heldout_episodes_per_world=50,
+        world=SHADED_WORLD,
     ),
     "demo": SynthConfig(
         preset="demo",
@@ -71,14 +83,7 @@ PRESETS: dict[str, SynthConfig] = {
         heldout_worlds=1,
         episodes_per_world=160,
         traversals_per_world=18,
-        world=WorldConfig(
-            size_m=300.0,
-            street_tree_prob=1.0,
-            street_tree_both_sides_prob=1.0,
-            street_tree_spacing_m=(5.0, 8.0),
-            sun_elevation_deg=(18.0, 25.0),
-            groves_per_ha=3.0,
-        ),
+        world=replace(SHADED_WORLD, size_m=300.0),
         traversal=TraversalConfig(
             distance_m=(50.0, 160.0),
             places=3,

@@ -162,13 +162,14 @@ def test_gps_round_trip(world: World) -> None:
     assert np.array_equal(world.world_to_cell(world.cell_to_world(np.array([[3, 7]]))), [[3, 7]])
 
 
-def test_avenues_and_a_low_sun_shade_the_roads() -> None:
+@pytest.mark.parametrize("preset", ["bench", "demo"])
+def test_avenues_and_a_low_sun_shade_the_roads(preset: str) -> None:
     from dataclasses import replace
 
     from datatools.synth.presets import PRESETS
 
     base = WorldConfig(size_m=200.0)
-    shady = replace(PRESETS["demo"].world, size_m=200.0)
+    shady = replace(PRESETS[preset].world, size_m=200.0)
     fractions = {}
     for name, cfg in (("base", base), ("shady", shady)):
         w = World.generate(7, config=cfg)
