@@ -11,7 +11,8 @@ every chunk starts no earlier than the previous one ends; messages at a time sha
 and the start of the next are held back and merged with the next chunk's.
 
 Counts are checked as the chunks are read: each chunk must hold exactly the messages per connection that
-its chunk-info record promises, at times within its range.
+its chunk-info record promises, at times within its range, and the index records that follow it (a time and
+an offset per message, in any order) must name exactly its messages.
 
 :func:`open_bag` returns None for bags it does not read this way -- chunks that overlap in time, an unknown
 compression, encryption, another format version, connections without a message definition, unordered
@@ -34,6 +35,7 @@ from datatools.bags.errors import BagError
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSGDATA = 2
 OP_BAGHEADER = 3
+OP_IDXDATA = 4
 OP_CHUNK = 5
 OP_CHUNK_INFO = 6
 OP_CONNECTION = 7
@@ -199,10 +201,11 @@ class Ros1Bag:
         """The wanted messages of one chunk as (time, rank, seq, connection id, data), its counts checked."""
         data = self._chunk_data(chunk)
         where = f"the chunk at byte {chunk.data_pos}"
-        found: dict[int, int] = {}
+        found: dict[int, list[tuple[int, int]]] = {}  # connection id -> (time, offset) of its messages
         out: list[tuple[int, int, int, int, bytes]] = []
         pos, n = 0, len(data)
         while pos < n:
+            start = pos
             if pos + 4 > n:
                 raise BagError(f"{where} ends inside a record", path=self.path, hint=REINDEX)
             (hlen,) = _U32.unpack_from(data, pos)
@@ -228,19 +231,44 @@ class Ros1Bag:
                     path=self.path,
                     hint=REINDEX,
                 )
-            found[cid] = found.get(cid, 0) + 1
+            found.setdefault(cid, []).append((t, start))
             r = rank.get(cid)
             if r is not None:
                 out.append((t, r, seq, cid, data[dstart:pos]))
                 seq += 1
+        counts = {cid: len(v) for cid, v in found.items()}
         promised = dict(chunk.counts)
-        if found != promised:
+        if counts != promised:
             raise BagError(
-                f"{where} holds messages per connection {found}, its index promises {promised}",
+                f"{where} holds messages per connection {counts}, its index promises {promised}",
+                path=self.path,
+                hint=REINDEX,
+            )
+        index = self._index_records(chunk)
+        if {c: sorted(v) for c, v in index.items()} != {c: sorted(v) for c, v in found.items()}:
+            raise BagError(
+                f"the index records after {where} do not match its messages' times and offsets",
                 path=self.path,
                 hint=REINDEX,
             )
         return out, seq
+
+    def _index_records(self, chunk: Chunk) -> dict[int, list[tuple[int, int]]]:
+        """The (time, offset) of each message per connection, from the index records after ``chunk``."""
+        self._f.seek(chunk.data_pos + chunk.data_size)
+        out: dict[int, list[tuple[int, int]]] = {}
+        for _ in chunk.counts:
+            what = f"an index record after the chunk at byte {chunk.data_pos}"
+            header, dlen = _record(self._f, self.path, what)
+            if _op(header) != OP_IDXDATA or _u32(header, "ver", self.path, what) != 1:
+                raise BagError(f"{what} is not an index record of version 1", path=self.path, hint=REINDEX)
+            cid, count = _u32(header, "conn", self.path, what), _u32(header, "count", self.path, what)
+            if dlen != 12 * count:
+                raise BagError(f"{what} holds {dlen} bytes for {count} messages", path=self.path, hint=REINDEX)
+            entries = out.setdefault(cid, [])
+            for sec, nsec, offset in struct.iter_unpack("<III", _read(self._f, dlen, self.path, what)):
+                entries.append((sec * 1_000_000_000 + nsec, offset))
+        return out
 
     def messages(self, connections: Collection[int]) -> Iterator[tuple[Connection, int, bytes]]:
         """(connection, time ns, serialised message) of the ``connections`` (ids), in time order.
