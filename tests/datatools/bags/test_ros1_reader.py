@@ -111,15 +111,19 @@ def test_truncated_bag_is_one_line(tmp_path: Path) -> None:
         assert "\n" not in str(err.value) and "drive.bag" in str(err.value)
 
 
+def _record(data: bytes | bytearray, pos: int) -> tuple[int, int]:
+    """(data offset, data length) of the bag record at ``pos``."""
+    (hlen,) = struct.unpack_from("<I", data, pos)
+    (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+    return pos + 8 + hlen, dlen
+
+
 def test_counts_are_checked_against_the_chunk_infos(tmp_path: Path) -> None:
     bag = write(tmp_path / "drive.bag", drive())
     data = bytearray(bag.read_bytes())
 
     def record(pos: int) -> tuple[int, int]:
-        """(data offset, data length) of the record at ``pos``."""
-        (hlen,) = struct.unpack_from("<I", data, pos)
-        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
-        return pos + 8 + hlen, dlen
+        return _record(data, pos)
 
     index = data.index(b"index_pos=")
     (pos,) = struct.unpack_from("<Q", data, index + len(b"index_pos="))
@@ -130,6 +134,18 @@ def test_counts_are_checked_against_the_chunk_infos(tmp_path: Path) -> None:
     struct.pack_into("<I", data, start + 4, struct.unpack_from("<I", data, start + 4)[0] + 1)
     bag.write_bytes(bytes(data))
     with Ros1BagContainer(bag) as c, pytest.raises(BagError, match="index promises"):
+        list(c.messages(list(c.topics)))
+
+
+def test_times_are_checked_against_the_index_records(tmp_path: Path) -> None:
+    bag = write(tmp_path / "drive.bag", drive())
+    data = bytearray(bag.read_bytes())
+    start, length = _record(data, len(b"#ROSBAG V2.0\n"))  # the bag header record (padded)
+    start, length = _record(data, start + length)  # the first chunk
+    entry, _length = _record(data, start + length)  # its first index record: (sec, nsec, offset) per message
+    struct.pack_into("<I", data, entry + 4, struct.unpack_from("<I", data, entry + 4)[0] + 1)
+    bag.write_bytes(bytes(data))
+    with Ros1BagContainer(bag) as c, pytest.raises(BagError, match="index records after the chunk"):
         list(c.messages(list(c.topics)))
 
 
