@@ -328,6 +328,7 @@ def create_app(planners: dict[str, Planner] | GraphRegistry, config: ServiceConf
             heading=request.start.heading,
             image=image,
         )
+        started = time.perf_counter()
         try:
             # A GPS-only plan is one compiled Dijkstra (about a millisecond): cheaper on the event loop than a
             # thread hop. An image runs the encoder and the heads, which release the GIL: the thread pool.
@@ -335,11 +336,32 @@ def create_app(planners: dict[str, Planner] | GraphRegistry, config: ServiceConf
         except NoRouteError as err:
             return JSONResponse({"detail": err.one_line()}, status_code=422)
         # The answer is built from typed fields already; returning a Response skips re-validating it.
-        return Response(json.dumps(result.to_json()), media_type="application/json")
+        return Response(
+            json.dumps(result.to_json()),
+            media_type="application/json",
+            headers={"Server-Timing": server_timing(time.perf_counter() - started)},
+        )
 
     app.add_middleware(BodySizeLimit, limit=config.max_body_bytes)
     app.state.registry = registry
     return app
+
+
+def server_timing(seconds: float) -> str:
+    """The ``Server-Timing`` value of a plan: the planner's own time in ms, without the queue and transport."""
+    return f"plan;dur={1e3 * seconds:.3f}"
+
+
+def parse_server_timing(value: str, metric: str = "plan") -> float | None:
+    """The duration in ms of ``metric`` in a ``Server-Timing`` header value, or None when it has none."""
+    for entry in value.split(","):
+        name, *params = (part.strip() for part in entry.split(";"))
+        if name == metric:
+            for param in params:
+                key, _, number = param.partition("=")
+                if key.strip() == "dur":
+                    return float(number)
+    return None
 
 
 def _graph_summary(planner: Planner) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from datatools.geo import en_to_latlon
 from planner.graph.build import build_from_dataset
 from planner.graph.config import GraphConfig, ServiceConfig
 from planner.graph.search import Planner
-from planner.graph.service import create_app, serve_in_thread
+from planner.graph.service import create_app, parse_server_timing, serve_in_thread, server_timing
 from planner.graph.storage import RunLink, load_graph, write_graph
 from tests.planner.graph.conftest import GREY_RGB, ORIGIN, ClosedFormRun, jpeg, two_route_tables, write_dataset
 
@@ -75,6 +75,21 @@ def test_plans_over_http_match_the_in_process_answer(server: str, planners) -> N
         r = c.post("/plan", json=_plan_body(heading=0.0, image=image))
         assert r.status_code == 200, r.text
         assert r.json()["start"]["method"] == "image" and r.json()["edge_kinds"][0] == "start"
+
+
+def test_a_plan_reports_the_planners_own_time_in_server_timing(server: str) -> None:
+    with httpx.Client(base_url=server) as c:
+        r = c.post("/plan", json=_plan_body())
+    assert r.status_code == 200
+    ms = parse_server_timing(r.headers["server-timing"])
+    assert ms is not None and 0.0 < ms < 60_000.0
+
+
+def test_parse_server_timing_reads_the_named_metrics_duration() -> None:
+    assert parse_server_timing(server_timing(0.0042)) == pytest.approx(4.2)
+    assert parse_server_timing("db;dur=1.5, plan;desc=x;dur=2.25") == pytest.approx(2.25)
+    assert parse_server_timing("db;dur=1.5") is None
+    assert parse_server_timing("plan") is None
 
 
 BAD_REQUESTS = [
