@@ -50,7 +50,8 @@ def oracle_graph(demo: Path, graph, world: World, out: Path) -> np.ndarray:
     true_xy = true_node_positions(graph, graph_synth_source(graph))
     ds = Dataset(demo / "target")
     cfg = build.GraphConfig()
-    frames = ds.read_columns(["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading", "x", "y"])
+    wanted = ["traj_id", "step", "timestamp", "lat", "lon", "east", "north", "heading", "x", "y"]
+    frames = ds.read_columns(wanted + [c for c in build.FUSED_POSITION if c in ds.columns()])
     nodes = build.select_nodes(frames, cfg)
     if len(nodes) != len(graph.east):
         raise SystemExit(f"{demo}: the graph has {len(graph.east)} nodes, node selection now gives {len(nodes)}")
