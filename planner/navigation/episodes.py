@@ -106,12 +106,14 @@ def summarize(results: list[dict[str, Any]], bins: tuple[tuple[float, float], ..
         per_bin = {bin_name(lo, hi): _rates([x for x in rows if lo <= x["straight_line_m"] < hi]) for lo, hi in bins}
         errors = [e for x in rows for e in x.get("localization_error_m", []) if math.isfinite(e)]
         node_errors = [e for x in rows for e in x.get("localization_error_nodes", [])]
+        map_errors = [e for x in rows for e in x.get("map_localization_error_m", []) if math.isfinite(e)]
         seconds = sum(x.get("seconds", 0.0) for x in rows)
         out[r] = {
             **_rates(rows),
             "bins": per_bin,
             "localization_error_m": _percentiles(errors),
             "localization_error_nodes": _percentiles(node_errors),
+            "map_localization_error_m": _percentiles(map_errors),
             "edges_removed_per_episode": float(np.mean([x.get("edges_removed", 0) for x in rows])) if rows else None,
             "control_steps_per_s": sum(x["steps"] for x in rows) / seconds if seconds > 0 else None,
         }

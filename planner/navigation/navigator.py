@@ -9,6 +9,10 @@ Dijkstra. Every control step it then
    monotone with hysteresis (a node is passed once the distance to it falls below ``reached_steps`` or
    a later node is nearer by ``hysteresis_steps``); when every node of the window is farther than
    ``lost_steps`` the robot is lost and re-localizes over the route nodes in the GPS neighbourhood;
+   Before that, with ``place_match`` set, the camera is **matched against the window's node images**
+   (:mod:`planner.navigation.place`); a match pulls a map offset (the node's stored pose minus the
+   GPS/dead-reckoned estimate) by ``map_gain`` and the estimate is corrected by it, so the robot is
+   placed in the graph's frame rather than in the live fixes' (whose slow bias the map does not share);
 2. picks the **subgoal**: the farthest route node ahead whose step estimate lies inside the goal window
    the policy was trained on (``goal_max_steps`` of the run), so its goal vector ``[sin φ, cos φ, ρ]``
    is one the policy has seen;
@@ -43,6 +47,7 @@ from planner.graph.errors import QueryError
 from planner.graph.model import ValueModel
 from planner.graph.search import Planner
 from planner.navigation.localization import Localizer, RouteLocalizer, choose_subgoal, route_relocalizations
+from planner.navigation.place import NodeImages
 from planner.navigation.tracker import WaypointTracker, straight_waypoints
 
 
@@ -93,6 +98,18 @@ class NavConfig:
     step_dt: float = 0.28
     """Seconds per control step (the speed that covers a waypoint's distance in one step is capped)."""
     stop_on_collision: bool = True  # end the episode at the first collision
+    # -- place matching against the node images
+    place_match: float = 0.1
+    """A node's image matches the camera's when their match distance (``1 - max NCC`` over horizontal
+    shifts, :mod:`planner.navigation.place`) is below this; 0 = no place matching."""
+    place_gate_m: float = 4.0
+    """Only nodes this close to the GPS/dead-reckoned estimate (before the map offset) can match: the GPS
+    error radius, which also bounds the offset."""
+    place_heading_rad: float = 0.5
+    """Only nodes recorded facing within this of the compass heading can match."""
+    map_gain: float = 0.3
+    """Each match pulls the map offset (matched node's pose minus the GPS/dead-reckoned estimate) this
+    fraction of the way; the position estimate is corrected by the offset (0 = no correction)."""
 
 
 @dataclass
@@ -154,6 +171,10 @@ class EpisodeResult:
     seconds: float
     edges_removed: int = 0
     relocalizations: int = 0
+    place_matches: int = 0
+    """Control steps on which a node image matched the camera's."""
+    map_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """The map offset (east, north) at the end: the graph's frame minus the live fixes', from place matches."""
     shortest_path_m: float = math.nan
     """Length of the shortest collision-free path from the start to the goal (the environment's truth;
     the straight line where it cannot say)."""
@@ -165,6 +186,9 @@ class EpisodeResult:
     localization_error_nodes: list[int] = field(default_factory=list)
     """Per control step: route nodes between the one the robot is localized at and the route node truly
     nearest to it (when ``node_truth`` is given)."""
+    map_localization_error_m: list[float] = field(default_factory=list)
+    """Per control step: distance from the estimate to the true position as the graph draws it (moved by
+    the truly nearest route node's stored-minus-true pose offset; needs ``node_truth`` and ``true_en``)."""
 
 
 class Navigator:
@@ -184,6 +208,7 @@ class Navigator:
         policy: PolicySource | None = None,
         use_graph: bool = True,
         pursuit: bool = False,
+        node_images: NodeImages | None = None,
     ) -> None:
         self.planner = planner
         self.model = model
@@ -193,6 +218,10 @@ class Navigator:
         self.use_graph = use_graph
         self.pursuit = pursuit
         self.tracker = WaypointTracker(self.config)
+        if node_images is None and self.config.place_match > 0 and use_graph:
+            node_images = NodeImages.of_graph(planner.graph)
+        self.node_images = node_images
+        """The graph's node images for place matching (None: no matching)."""
         planner.graph.reward_graph(reward)  # fail early on an unknown reward
         run_config = getattr(model, "config", None)
         self.subgoal_max_steps = float(
@@ -253,7 +282,7 @@ class Navigator:
         position = localizer.update(obs, 0.0, cfg.step_dt)
         straight = env.true_distance(goal_latlon)
         limit = cfg.max_steps or int(3 * straight / 0.28) + 60
-        return _Episode(goal_en, localizer, obs, position, straight, limit, trail=[env.true_xy()])
+        return _Episode(goal_en, localizer, obs, position, straight, limit, trail=[env.true_xy()], raw=position)
 
     def _near_goal(self, ep: _Episode) -> bool:
         p = ep.position
@@ -272,6 +301,7 @@ class Navigator:
         feats = self._features(self.model, ep.obs) if self.use_graph or self.policy is self.model else None
         if self.use_graph and ep.route is None and not self._replan(ep, goal_latlon):
             return "lost"
+        self._match_places(ep)
         if ep.route is not None:
             target = self._follow_route(env, ep, feats, node_truth)
             if target is None:
@@ -284,6 +314,36 @@ class Navigator:
             if self.config.stop_on_collision:
                 return "collision"
         return None
+
+    def _match_places(self, ep: _Episode) -> None:
+        """Match the camera against the images of the route nodes in the window around the robot's place
+        on the route, within ``place_gate_m`` of the uncorrected estimate (so the offset never exceeds it)
+        and recorded facing within ``place_heading_rad`` of the compass; on a match (the best below ``place_match``),
+        pull the map offset towards the matched node's pose minus the uncorrected estimate, and correct
+        the estimate by the offset."""
+        cfg = self.config
+        if cfg.place_match <= 0 or self.node_images is None or not ep.nodes or ep.raw is None:
+            return
+        g = self.planner.graph
+        lo, hi = max(0, ep.route_index - cfg.window_back), min(len(ep.nodes), ep.route_index + cfg.window_ahead + 1)
+        nodes = np.asarray(ep.nodes[lo:hi], dtype=np.int64)
+        turn = np.abs(np.angle(np.exp(1j * (np.asarray(g.heading)[nodes] - ep.obs.heading))))
+        near = nodes[
+            (np.hypot(g.east[nodes] - ep.raw[0], g.north[nodes] - ep.raw[1]) <= cfg.place_gate_m)
+            & ~(turn > cfg.place_heading_rad)
+        ]
+        if near.size == 0:
+            return
+        d = self.node_images.distances(ep.obs.image, near)
+        best = int(np.argmin(d))
+        if d[best] >= cfg.place_match:
+            return
+        ep.matches += 1
+        if cfg.map_gain > 0:
+            node = int(near[best])
+            offset = np.array([g.east[node] - ep.raw[0], g.north[node] - ep.raw[1]])
+            ep.offset += cfg.map_gain * (offset - ep.offset)
+            ep.position = (ep.raw[0] + float(ep.offset[0]), ep.raw[1] + float(ep.offset[1]))
 
     def _replan(self, ep: _Episode, goal_latlon: tuple[float, float]) -> bool:
         """A route from the start (or from the last localized node, without the dropped edges); False: none."""
@@ -317,14 +377,24 @@ class Navigator:
         return target
 
     def _record_localization(self, env: NavEnv, ep: _Episode, node_truth: np.ndarray | None) -> None:
+        """Scoring only: the localization errors against the environment's truth."""
+        true_en = env.true_en() if hasattr(env, "true_en") else None
+        position = np.asarray(ep.position, dtype=np.float64)
         if node_truth is not None:
             truth_xy = node_truth[ep.nodes]
-            gap = np.hypot(*(truth_xy - env.true_xy()).T)
+            here = env.true_xy()
+            gap = np.hypot(*(truth_xy - here).T)
             if np.isfinite(gap).any():
-                ep.loc_nodes.append(abs(int(np.nanargmin(gap)) - ep.route_index))
-        true_en = env.true_en() if hasattr(env, "true_en") else None
+                k = int(np.nanargmin(gap))
+                ep.loc_nodes.append(abs(k - ep.route_index))
+                if true_en is not None:
+                    # the true position as the map draws it: moved by the nearest node's stored-minus-true offset
+                    g = self.planner.graph
+                    node_true_en = truth_xy[k] + (np.asarray(true_en) - here)
+                    stored = np.array([g.east[ep.nodes[k]], g.north[ep.nodes[k]]])
+                    ep.map_err.append(float(np.hypot(*(position - (np.asarray(true_en) + stored - node_true_en)))))
         if true_en is not None:
-            ep.loc_err.append(float(np.hypot(*(np.asarray(true_en) - np.asarray(ep.position)))))
+            ep.loc_err.append(float(np.hypot(*(np.asarray(true_en) - position))))
 
     def _stuck(self, ep: _Episode) -> bool:
         """No node passed for ``stuck_steps`` beyond twice the hop's length at the nominal step."""
@@ -352,7 +422,8 @@ class Navigator:
         policy_feats = feats if self.policy is self.model and feats is not None else self._features(self.policy, ep.obs)
         v, w = self.drive(policy_feats, ep.obs, goal)
         ep.obs = env.step(v, w)
-        ep.position = ep.localizer.update(ep.obs, v, cfg.step_dt)
+        ep.raw = ep.localizer.update(ep.obs, v, cfg.step_dt)
+        ep.position = None if ep.raw is None else (ep.raw[0] + float(ep.offset[0]), ep.raw[1] + float(ep.offset[1]))
         ep.steps += 1
         ep.trail.append(env.true_xy())
 
@@ -386,10 +457,13 @@ class Navigator:
             seconds=elapsed,
             edges_removed=ep.removals,
             relocalizations=ep.relocalizations + route_relocalizations(ep.route),
+            place_matches=ep.matches,
+            map_offset_m=[float(v) for v in ep.offset],
             shortest_path_m=shortest,
             spl=float(success) * shortest / max(driven, shortest, 1e-9),
             localization_error_m=ep.loc_err,
             localization_error_nodes=ep.loc_nodes,
+            map_localization_error_m=ep.map_err,
         )
 
 
@@ -415,9 +489,15 @@ class _Episode:
     removed: set[tuple[int, int]] = field(default_factory=set)
     loc_err: list[float] = field(default_factory=list)
     loc_nodes: list[int] = field(default_factory=list)
+    map_err: list[float] = field(default_factory=list)
     reason: str = "step limit"
     route: RouteLocalizer | None = None
     nodes: list[int] = field(default_factory=list)
     last_pass: int = 0
     last_index: int = -1
     route_index: int = 0
+    raw: tuple[float, float] | None = None
+    """The GPS/dead-reckoned estimate before the map offset is applied."""
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """Map offset (east, north) added to ``raw``: the graph's frame minus the live fixes', from place matches."""
+    matches: int = 0
