@@ -4,7 +4,8 @@ One episode: the robot joins the graph from its first observation (UpdateGraph, 
 Dijkstra. Every control step it then
 
 1. **localizes on the route** (:class:`RouteLocalizer`): the learned distance (the distance head's step
-   estimate) from the current image to the route nodes in a window around the last localized node, with
+   estimate from the current image and the goal vector from the position estimate to each node) to the
+   route nodes in a window around the last localized node, with
    the position estimate as a gate (nodes farther than ``gate_m`` are out) and prior; progress is
    monotone with hysteresis (a node is passed once the distance to it falls below ``reached_steps`` or
    a later node is nearer by ``hysteresis_steps``); when every node of the window is farther than
