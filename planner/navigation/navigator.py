@@ -100,9 +100,10 @@ class NavConfig:
     """Seconds per control step (the speed that covers a waypoint's distance in one step is capped)."""
     stop_on_collision: bool = True  # end the episode at the first collision
     # -- place matching against the node images
-    place_match: float = 0.1
+    place_match: float = 0.0
     """A node's image matches the camera's when their match distance (``1 - max NCC`` over horizontal
-    shifts, :mod:`planner.navigation.place`) is below this; 0 = no place matching."""
+    shifts, :mod:`planner.navigation.place`) is below this; 0 (the default) = no place matching, 0.1 is
+    the setting chosen on the demo world."""
     place_gate_m: float = 4.0
     """Only nodes this close to the GPS/dead-reckoned estimate (before the map offset) can match: the GPS
     error radius, which also bounds the offset."""
