@@ -11,11 +11,12 @@ traversals; ``hx``: the held-out exploration, frames beside obstacles), one ``cp
 (``runs/*/eval_*.json``).
 
 Prints, per run and held-out set, for every head: the partial Spearman of −V with the oracle cost given ρ
-(target >= 0.5) beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup) and
-their ratio, the within-ρ-bin Spearman, and on the detour set (oracle path >= 1.3x the straight line) −V's
-Spearman beside ρ's and the margin (target: +0.15); then the mean and range over seeds per collision cost;
-then per run the training time and steps/s of phase 1 (end to end) and phase 2 (cached features), from
-its metrics.
+beside its start-terrain reference (ρ priced at the start cell's true cost: one lookup) and their ratio,
+the within-ρ-bin Spearman, on the detour set (oracle path >= 1.3x the straight line) the partial Spearman
+given ρ, and on its pairs whose goal is in the camera's view −V's Spearman beside ρ's; then those figures'
+means over seeds per collision cost, each against its target (partial >= 0.5 and >= 0.9x the reference,
+detour-set partial >= 0.3, in-view −V >= ρ); then per run the training time and steps/s of phase 1 (end
+to end) and phase 2 (cached features), from its metrics.
 Timing: bench synth ~6.5 min, each run ~7 min plus ~3 min of evaluation on 2 cores.
 """
 
@@ -101,21 +102,87 @@ def train_and_evaluate(
     return run_dir
 
 
-def head_row(run: str, frames: str, head: str, h: dict[str, Any]) -> str:
-    partial, reference = h["partial_spearman_given_rho"], h["start_terrain_partial_given_rho"]
-    detour_v, detour_rho = h["detour_set_spearman_neg_v"], h["detour_set_spearman_rho"]
-    ratio = f"{partial / reference:6.2f}x" if np.isfinite(reference) else f"{'-':>7}"  # nan: cost uniform
+PARTIAL_TARGET = 0.5
+REFERENCE_SHARE = 0.9
+DETOUR_PARTIAL_TARGET = 0.3
+TARGETS = (
+    f"targets: partial >= {PARTIAL_TARGET} and >= {REFERENCE_SHARE}x its reference (where the cost is not uniform); "
+    f"detour-set partial >= {DETOUR_PARTIAL_TARGET}; detour set, goal in view: -V >= rho"
+)
+
+
+def head_figures(h: dict[str, Any]) -> dict[str, float]:
+    """The figures the targets are stated on, from one head of an eval-values report (nan where absent)."""
+    nan = float("nan")
+    return {
+        "v": h["spearman_neg_v"],
+        "rho": h["spearman_rho"],
+        "partial": h["partial_spearman_given_rho"],
+        "reference": h["start_terrain_partial_given_rho"],
+        "in_bin": h["within_rho_bins_spearman"],
+        "detour_partial": h["detour_set_partial_given_rho"],
+        "in_view_v": h.get("detour_set_in_view_spearman_neg_v", nan),
+        "in_view_rho": h.get("detour_set_in_view_spearman_rho", nan),
+        "in_view_pairs": float(h.get("detour_set_in_view_pairs", 0)),
+    }
+
+
+def mean_figures(runs: list[dict[str, float]]) -> dict[str, float]:
+    """Each figure's mean over runs (seeds); ``partial_min``/``partial_max`` give the partial's range."""
+    out = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+    out["partial_min"] = min(r["partial"] for r in runs)
+    out["partial_max"] = max(r["partial"] for r in runs)
+    return out
+
+
+def target_verdicts(f: dict[str, float]) -> dict[str, bool | None]:
+    """Each target met (True), missed (False) or not applicable (None) by the figures ``f``.
+
+    The partial targets apply where the start-terrain reference is defined (not the distance head, whose
+    cost is uniform); the in-view one where the report has goal-in-view pairs.
+    """
+    priced = bool(np.isfinite(f["reference"]))
+    seen = f["in_view_pairs"] > 0 and bool(np.isfinite(f["in_view_v"]) and np.isfinite(f["in_view_rho"]))
+    return {
+        "partial": f["partial"] >= PARTIAL_TARGET if priced else None,
+        "reference": f["partial"] >= REFERENCE_SHARE * f["reference"] if priced else None,
+        "detour": f["detour_partial"] >= DETOUR_PARTIAL_TARGET if np.isfinite(f["detour_partial"]) else False,
+        "in_view": f["in_view_v"] >= f["in_view_rho"] if seen else None,
+    }
+
+
+def _verdict_text(v: dict[str, bool | None]) -> str:
+    marks = {True: "met", False: "MISSED", None: "-"}
+    return " ".join(f"{k}:{marks[x]}" for k, x in v.items())
+
+
+def _row_figures(f: dict[str, float]) -> str:
+    ratio = f"{f['partial'] / f['reference']:6.2f}x" if np.isfinite(f["reference"]) else f"{'-':>7}"  # nan: uniform
     return (
-        f"{run:<14} {frames:<7} {head:<9} {partial:8.3f} {reference:9.3f} {ratio} "
-        f"{h['within_rho_bins_spearman']:7.3f} {detour_v:9.3f} {detour_rho:10.3f} {detour_v - detour_rho:+11.3f}"
+        f"{f['v']:6.3f} {f['rho']:6.3f} {f['partial']:8.3f} {f['reference']:9.3f} {ratio} {f['in_bin']:7.3f} "
+        f"{f['detour_partial']:10.3f} "
+        f"{f['in_view_v']:7.3f} {f['in_view_rho']:7.3f} {f['in_view_v'] - f['in_view_rho']:+7.3f}"
     )
 
 
+FIGURES_HEADER = (
+    f"{'-V':>6} {'rho':>6} {'partial':>8} {'reference':>9} {'ratio':>7} {'in-bin':>7} {'detour par':>10} "
+    f"{'view -V':>7} {'view rho':>7} {'-V-rho':>7}"
+)
+
+
+def head_row(run: str, frames: str, head: str, h: dict[str, Any]) -> str:
+    f = head_figures(h)
+    return f"{run:<14} {frames:<7} {head:<9} {_row_figures(f)} {int(f['in_view_pairs']):5d}"
+
+
 def summarize(run_dirs: list[Path]) -> None:
-    header = f"{'run':<14} {'frames':<7} {'head':<9} {'partial':>8} {'reference':>9} {'ratio':>7} {'in-bin':>7}"
-    print(f"\n{header} {'detour -V':>9} {'detour rho':>10} {'-V - rho':>11}")
-    print("(targets: partial >= 0.5; on the detour set -V - rho >= +0.15)")
-    by_cost: dict[tuple[str, str, str], list[float]] = {}
+    print(f"\n{'run':<14} {'frames':<7} {'head':<9} {FIGURES_HEADER} {'view n':>6}")
+    print("(-V, rho: random pairs, Spearman with the oracle cost; partial, reference: the partial Spearman given rho")
+    print(" of -V and of the start-terrain reference; detour par: the detour set's partial given rho; view: its pairs")
+    print(" with the goal in the camera's field of view, Spearman of -V and of rho)")
+    print(f"({TARGETS})")
+    by_cost: dict[tuple[str, str, str], list[dict[str, float]]] = {}
     for run_dir in run_dirs:
         for frames in EVAL_SETS:
             report = json.loads((run_dir / f"eval_{frames}.json").read_text())
@@ -123,11 +190,15 @@ def summarize(run_dirs: list[Path]) -> None:
                 print(head_row(run_dir.name, frames, head, h))
                 cost, _seed, *steps = run_dir.name.split("_")  # run_name(): C<cost>_s<seed>[_<steps>]
                 group = "_".join([cost, *steps])
-                by_cost.setdefault((group, frames, head), []).append(h["partial_spearman_given_rho"])
-    print("\npartial Spearman given rho over seeds (target >= 0.5): mean [min, max]")
-    for (cost, frames, head), values in sorted(by_cost.items()):
-        v = np.asarray(values)
-        print(f"{cost:<12} {frames:<7} {head:<9} {v.mean():6.3f} [{v.min():.3f}, {v.max():.3f}]  ({len(v)} seeds)")
+                by_cost.setdefault((group, frames, head), []).append(head_figures(h))
+    print(f"\nmean over seeds ({TARGETS})")
+    print(f"{'run':<12} {'frames':<7} {'head':<9} {FIGURES_HEADER} {'partial range':>15}  seeds  verdict")
+    for (cost, frames, head), runs in sorted(by_cost.items()):
+        f = mean_figures(runs)
+        print(
+            f"{cost:<12} {frames:<7} {head:<9} {_row_figures(f)} [{f['partial_min']:6.3f},{f['partial_max']:6.3f}]  "
+            f"{len(runs):5d}  {_verdict_text(target_verdicts(f))}"
+        )
     print("\ntraining per phase (from metrics.csv; feature caching not counted)")
     for run_dir in run_dirs:
         print(f"{run_dir.name:<20} {phase_timing(run_dir)}")
