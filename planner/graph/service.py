@@ -328,7 +328,7 @@ def create_app(planners: dict[str, Planner] | GraphRegistry, config: ServiceConf
             heading=request.start.heading,
             image=image,
         )
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.thread_time()
         try:
             # A GPS-only plan is one compiled Dijkstra (about a millisecond): cheaper on the event loop than a
             # thread hop. An image runs the encoder and the heads, which release the GIL: the thread pool.
@@ -339,7 +339,7 @@ def create_app(planners: dict[str, Planner] | GraphRegistry, config: ServiceConf
         return Response(
             json.dumps(result.to_json()),
             media_type="application/json",
-            headers={"Server-Timing": server_timing(time.perf_counter() - started)},
+            headers={"Server-Timing": server_timing(time.perf_counter() - started, time.thread_time() - cpu_started)},
         )
 
     app.add_middleware(BodySizeLimit, limit=config.max_body_bytes)
@@ -347,9 +347,12 @@ def create_app(planners: dict[str, Planner] | GraphRegistry, config: ServiceConf
     return app
 
 
-def server_timing(seconds: float) -> str:
-    """The ``Server-Timing`` value of a plan: the planner's own time in ms, without the queue and transport."""
-    return f"plan;dur={1e3 * seconds:.3f}"
+def server_timing(seconds: float, cpu_seconds: float | None = None) -> str:
+    """The ``Server-Timing`` value of a plan: the planner's own wall time in ms (``plan``: no queue or
+    transport) and, when given, the CPU time of the thread that ran it (``cpu``: for a plan answered on the
+    event loop, the planner's compute without the waits for the GIL or a core)."""
+    value = f"plan;dur={1e3 * seconds:.3f}"
+    return value if cpu_seconds is None else f"{value}, cpu;dur={1e3 * cpu_seconds:.3f}"
 
 
 def parse_server_timing(value: str, metric: str = "plan") -> float | None:

@@ -82,11 +82,15 @@ def test_a_plan_reports_the_planners_own_time_in_server_timing(server: str) -> N
         r = c.post("/plan", json=_plan_body())
     assert r.status_code == 200
     ms = parse_server_timing(r.headers["server-timing"])
+    cpu = parse_server_timing(r.headers["server-timing"], "cpu")
     assert ms is not None and 0.0 < ms < 60_000.0
+    assert cpu is not None and 0.0 <= cpu
 
 
 def test_parse_server_timing_reads_the_named_metrics_duration() -> None:
     assert parse_server_timing(server_timing(0.0042)) == pytest.approx(4.2)
+    assert parse_server_timing(server_timing(0.0042, 0.003), "cpu") == pytest.approx(3.0)
+    assert parse_server_timing(server_timing(0.0042), "cpu") is None
     assert parse_server_timing("db;dur=1.5, plan;desc=x;dur=2.25") == pytest.approx(2.25)
     assert parse_server_timing("db;dur=1.5") is None
     assert parse_server_timing("plan") is None
