@@ -84,7 +84,7 @@ def test_a_plan_reports_the_planners_own_time_in_server_timing(server: str) -> N
     ms = parse_server_timing(r.headers["server-timing"])
     cpu = parse_server_timing(r.headers["server-timing"], "cpu")
     assert ms is not None and 0.0 < ms < 60_000.0
-    assert cpu is not None and 0.0 <= cpu
+    assert cpu is not None and cpu >= 0.0
 
 
 def test_parse_server_timing_reads_the_named_metrics_duration() -> None:
