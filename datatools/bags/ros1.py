@@ -118,25 +118,23 @@ def _record(f: BinaryIO, path: Path, what: str) -> tuple[dict[str, bytes], int]:
     return header, dlen
 
 
-def _u32(header: dict[str, bytes], name: str, path: Path, what: str) -> int:
+def _unpack(header: dict[str, bytes], name: str, layout: struct.Struct, path: Path, what: str) -> tuple[int, ...]:
     value = header.get(name)
-    if value is None or len(value) != 4:
+    if value is None or len(value) != layout.size:
         raise BagError(f"{what} has no valid {name!r} field", path=path, hint=REINDEX)
-    return int(_U32.unpack(value)[0])
+    return layout.unpack(value)
+
+
+def _u32(header: dict[str, bytes], name: str, path: Path, what: str) -> int:
+    return int(_unpack(header, name, _U32, path, what)[0])
 
 
 def _u64(header: dict[str, bytes], name: str, path: Path, what: str) -> int:
-    value = header.get(name)
-    if value is None or len(value) != 8:
-        raise BagError(f"{what} has no valid {name!r} field", path=path, hint=REINDEX)
-    return int(_U64.unpack(value)[0])
+    return int(_unpack(header, name, _U64, path, what)[0])
 
 
 def _time(header: dict[str, bytes], name: str, path: Path, what: str) -> int:
-    value = header.get(name)
-    if value is None or len(value) != 8:
-        raise BagError(f"{what} has no valid {name!r} field", path=path, hint=REINDEX)
-    sec, nsec = _TIME.unpack(value)
+    sec, nsec = _unpack(header, name, _TIME, path, what)
     return sec * 1_000_000_000 + nsec
 
 
@@ -355,12 +353,10 @@ def open_bag(path: Path) -> Ros1Bag | None:
     except BaseException:
         f.close()
         raise
-    if bag is None:
-        f.close()
     return bag
 
 
-def _open(path: Path, f: BinaryIO) -> Ros1Bag | None:
+def _open(path: Path, f: BinaryIO) -> Ros1Bag:
     if f.read(len(MAGIC)) != MAGIC:
         raise Unsupported("not a ROS1 bag of format 2.0")
     what = "the bag header"

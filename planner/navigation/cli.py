@@ -26,7 +26,6 @@ from planner.navigation.episodes import (
     summarize,
 )
 from planner.navigation.navigator import NavConfig, Navigator
-from planner.navigation.place import NodeImages
 from planner.navigation.synth_env import SynthEnv, free_start, load_world
 
 VARIANTS = ("navigator", "noise-free sensors", "pursuit")
@@ -110,11 +109,10 @@ def run_episodes(
 
     exact = SensorConfig(gps_sigma_m=0.0, gps_bias_init_m=0.0, gps_dropout_prob=0.0, compass_sigma=0.0)
     g = planner.graph
-    node_images = NodeImages.of_graph(g) if config is not None and config.place_match > 0 else None
     rows: list[dict[str, Any]] = []
     jobs = [(v, r, p) for v in variants for r in rewards for p in pairs]
     for variant, reward, (a, b) in tqdm(jobs, desc="navigate", unit="episode", disable=not progress):
-        nav = Navigator(planner, model, reward, config, pursuit=variant == "pursuit", node_images=node_images)
+        nav = Navigator(planner, model, reward, config, pursuit=variant == "pursuit")
         start = free_start(world, (float(g.lat[a]), float(g.lon[a])), float(g.heading[a]))
         sensors = exact if variant == "noise-free sensors" else None
         env = SynthEnv(world, start, image_size, seed=seed + a, sensors=sensors, to_en=g.to_en)

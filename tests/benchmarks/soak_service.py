@@ -46,6 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from planner.graph.service import parse_server_timing  # noqa: E402
 from tests.benchmarks.bench_graph import (  # noqa: E402
     K_MIN,
     ORIGIN,
@@ -159,7 +160,6 @@ async def _request_timed(
 ) -> tuple[int, bytes, tuple[float | None, float | None]]:
     """One request on a kept-alive connection: status, body and the server's plan wall and CPU times (ms, or
     None where it sent none)."""
-    from planner.graph.service import parse_server_timing
 
     head = f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
     writer.write(f"{head}Content-Length: {len(body)}\r\n\r\n".encode() + body)
